@@ -136,23 +136,25 @@ class VehicleController:
         if self.predictor is None:
             self.pose_estimate = pose
             return pose
-        last = self.predictor.last
-        pitch, rate = (last.attitude_rad[1], last.euler_rate_rad_s[1]) if last is not None else (
-            pose.attitude_rad[1], pose.euler_rate_rad_s[1])
+        # the arm's share of the CoM offset from this tick's predicted attitude
+        att, rate = self.predictor.predict_attitude(dt, pose.attitude_rad, pose.euler_rate_rad_s, thrust_n,
+                                                    self._nominal_torque(platform_torque_nm), contact_force_n)
+        pitch, pitch_rate = att[1], rate[1]
         off, off_rate = arm_com_offset(
-            (q[0] - pitch, q[1], q[2]), (qd[0] - rate, qd[1], qd[2]), pitch, rate, self.mount,
+            (q[0] - pitch, q[1], q[2]), (qd[0] - pitch_rate, qd[1], qd[2]), pitch, pitch_rate, self.mount,
             self.link_masses_kg, self.arm.kinematics.lengths3, self.platform.model.mass_kg,
         )
-        # the residual network's torque cancels what it learnt (disturbance, model error):
-        # the body's modelled acceleration is the nominal law's part
-        net = self.platform.last_network_torque_nm
-        nominal = (platform_torque_nm[0] - net[0], platform_torque_nm[1] - net[1],
-                   platform_torque_nm[2] - net[2])
-        e = self.predictor.update(dt, pose.position_m, pose.velocity_m_s, pose.attitude_rad,
-                                  pose.euler_rate_rad_s, thrust_n, nominal, contact_force_n,
-                                  off, off_rate)
+        e = self.predictor.update_position(pose.position_m, pose.velocity_m_s, off, off_rate)
         self.pose_estimate = Pose(e.position_m, e.velocity_m_s, e.attitude_rad, e.euler_rate_rad_s)
         return self.pose_estimate
+
+    def _nominal_torque(self, platform_torque_nm: Triple) -> Triple:
+        """The platform law's torques without its residual network's part [N m]: the network
+        cancels what it learnt (disturbance, model error), so the body's modelled
+        acceleration is the nominal law's part."""
+        net = self.platform.last_network_torque_nm
+        return (platform_torque_nm[0] - net[0], platform_torque_nm[1] - net[1],
+                platform_torque_nm[2] - net[2])
 
     def rotor_torque(self, platform_torque_nm: Triple, pose: Pose) -> Triple:
         """Rotor torques [N m]: the platform law's torques plus the cancellation of the arm's

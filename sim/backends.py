@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import time
 from collections.abc import Sequence
 
 from companion.drivers.base import (
@@ -41,7 +40,7 @@ from companion.drivers.base import (
     VehicleState,
 )
 from companion.sim.flight_controller import CommandResult
-from companion.sim.world import SimWorld
+from companion.sim.world import ForceMeasurement, SimWorld
 
 __all__ = ["SimAutopilot", "SimForceSensor", "SimJointActuators"]
 
@@ -321,23 +320,31 @@ class SimForceSensor(AsyncDevice):
             raise ValueError(f"samples must be >= 1, got {samples}")
         acc = [0.0] * 6
         got = 0
-        last = self.world.force_measurement.seq
-        deadline = time.monotonic() + self.tare_timeout_s
-        while got < samples:
-            m = self.world.force_measurement
-            if m.seq != last:
-                last = m.seq
-                for k, v in enumerate((*m.force_n, *m.torque_nm)):
-                    acc[k] += v
-                got += 1
-                continue
-            if time.monotonic() > deadline:
-                self._errors.count("timeout", "tare")
-                raise CommandTimeoutError(
-                    f"tare: {got} of {samples} force samples in {self.tare_timeout_s} s "
-                    "(is anything stepping the world?)"
-                )
-            await asyncio.sleep(0.001)
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
+
+        def on_sample(m: ForceMeasurement) -> None:
+            # every world step's new sample, in order: the same tare on every run
+            nonlocal got
+            if got >= samples:
+                return
+            for k, v in enumerate((*m.force_n, *m.torque_nm)):
+                acc[k] += v
+            got += 1
+            if got == samples:
+                loop.call_soon_threadsafe(lambda: done.done() or done.set_result(None))
+
+        self.world.force_listeners.append(on_sample)
+        try:
+            await asyncio.wait_for(done, self.tare_timeout_s)
+        except TimeoutError:
+            self._errors.count("timeout", "tare")
+            raise CommandTimeoutError(
+                f"tare: {got} of {samples} force samples in {self.tare_timeout_s} s "
+                "(is anything stepping the world?)"
+            ) from None
+        finally:
+            self.world.force_listeners.remove(on_sample)
         self._offset = tuple(a / samples for a in acc)
         self._sample = None
 

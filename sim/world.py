@@ -44,7 +44,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -252,6 +252,9 @@ class SimWorld:
         self.ext_force_world_n: Vec3 = (0.0, 0.0, 0.0)
         self.ext_torque_body_nm: Vec3 = (0.0, 0.0, 0.0)
         self.steps = 0
+        # called (under the world's lock) with every new force measurement: lets a
+        # backend wait for samples on the world's steps rather than on a timer
+        self.force_listeners: list[Callable[[ForceMeasurement], None]] = []
         # Ports and the autopilot.
         self.platform_port = _PlatformPort(self)
         self.joint_port = _JointPort(self)
@@ -442,7 +445,9 @@ class SimWorld:
             self.pose_measurement = self._measure_pose()
             self.joint_measurement = self._measure_joints()
             if self.t_s >= self._force_frozen_until:
-                self.force_measurement = self._measure_force()
+                m = self.force_measurement = self._measure_force()
+                for listener in self.force_listeners:
+                    listener(m)
 
     def _measure_pose(self) -> PoseMeasurement:
         p = self.plant

@@ -19,7 +19,7 @@ DATA = Path(__file__).parent / "data"
 @pytest.fixture(scope="module")
 def paper_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     out = tmp_path_factory.mktemp("paper")
-    profile = load_app_profile(None, ["sensors.enabled=false"])
+    profile = load_app_profile(None)  # the default: realistic sensors
     summary = run_app(
         profile, load_mission("paper"), AppOptions(speed=float("inf"), out_dir=out, status=False)
     )

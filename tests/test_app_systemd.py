@@ -30,7 +30,7 @@ def test_notify_watchdog_and_sigterm_mid_contact(tmp_path: Path) -> None:
     env = dict(os.environ, NOTIFY_SOCKET=str(sock_path), WATCHDOG_USEC=str(WATCHDOG_USEC))
     proc = subprocess.Popen(
         [sys.executable, "-m", "companion.cli", "--sim", "--mission", str(DATA / "short-contact.yaml"),
-         "--set", "sensors.enabled=false", "--out", str(out)],
+         "--set", "sensors.enabled=false", "--set", "estimation.enabled=false", "--out", str(out)],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
     )
     messages: list[tuple[float, str]] = []

@@ -34,7 +34,8 @@ the CoM velocity (``com_velocity_m_s``): the platform's translation loops, whose
 the whole vehicle, should damp the CoM velocity, not the body's jiggle (with a 5 ms old
 body velocity they otherwise chase it and the contact force runs away).
 
-Time steps: call :meth:`PosePredictor.update` once per control tick with the tick length
+Time steps: call :meth:`PosePredictor.predict_attitude` and then
+:meth:`PosePredictor.update_position` once per control tick with the tick length
 ``dt`` [s] and the commands that were applied during it; the delays are rounded to whole
 ticks.
 """
@@ -90,6 +91,9 @@ class PosePredictor:
         self._offsets: deque[tuple[Triple, Triple]] = deque()  # body -> CoM offset and rate, oldest first
         self._p: list[float] | None = None  # complementary filter state at the delayed horizon
         self._v: list[float] = [0.0, 0.0, 0.0]
+        self._dt = 0.0
+        self._attitude: Triple = (0.0, 0.0, 0.0)
+        self._rate: Triple = (0.0, 0.0, 0.0)
         self.last: PoseEstimate | None = None
 
     def reset(self) -> None:
@@ -102,40 +106,54 @@ class PosePredictor:
     def _ticks(delay_s: float, dt: float) -> int:
         return max(0, round(delay_s / dt)) if dt > 0.0 else 0
 
-    def update(
-        self, dt: float, position_m: Triple, velocity_m_s: Triple, attitude_rad: Triple,
-        euler_rate_rad_s: Triple, thrust_n: float, torque_nm: Triple, contact_force_n: float = 0.0,
-        body_to_com_m: Triple = (0.0, 0.0, 0.0), body_to_com_rate_m_s: Triple = (0.0, 0.0, 0.0),
-    ) -> PoseEstimate:
-        """Current estimate from the latest (delayed) measurements and the commands applied
-        during the tick that just ended (thrust [N], body torques [N m] without the arm's
-        cancelled reaction, contact force on the vehicle along -x [N])."""
+    def predict_attitude(
+        self, dt: float, attitude_rad: Triple, euler_rate_rad_s: Triple, thrust_n: float,
+        torque_nm: Triple, contact_force_n: float = 0.0,
+    ) -> tuple[Triple, Triple]:
+        """First half of a tick: store the modelled accelerations of the tick that just ended
+        (thrust [N], body torques [N m] without the arm's cancelled reaction, contact force
+        on the vehicle along -x [N]) and return the current attitude [rad] and Euler rates
+        [rad/s], the delayed measurement integrated forward. Then call :meth:`update_position`
+        with the CoM offset computed from this attitude (a tick-old pitch rate in the offset
+        rate feeds the arm's jiggle back into the x loop: a 2 Hz body-arm oscillation)."""
         c = self.config
+        self._dt = dt
         n_att = self._ticks(c.attitude_delay_s, dt)
         n_pos = self._ticks(c.position_delay_s, dt)
-        # modelled accelerations over the tick that just ended; the attitude used for the
-        # thrust direction is the last estimate (the best guess of the attitude then)
-        att_now = self.last.attitude_rad if self.last is not None else attitude_rad
+        # the attitude used for the thrust direction is the last estimate (the best guess
+        # of the attitude during the tick that just ended)
+        att_then = self.last.attitude_rad if self.last is not None else attitude_rad
         alpha = (torque_nm[0] / c.inertia_kg_m2[0], torque_nm[1] / c.inertia_kg_m2[1],
                  torque_nm[2] / c.inertia_kg_m2[2])
-        ez = _thrust_direction(att_now)
+        ez = _thrust_direction(att_then)
         k = thrust_n / c.mass_kg
         a_lin = (k * ez[0] - contact_force_n / c.mass_kg, k * ez[1], k * ez[2] - c.gravity_m_s2)
         samples = self._samples
         samples.append((dt, alpha, a_lin))
-        keep = max(n_att, n_pos + 1)
-        while len(samples) > keep:
+        while len(samples) > max(n_att, n_pos + 1):
             samples.popleft()
-        recent = list(samples)
-
-        # attitude: integrate the delayed sample forward through the last n_att ticks
         att = list(attitude_rad)
         rate = list(euler_rate_rad_s)
-        for h, al, _ in recent[len(recent) - n_att:] if n_att else ():
-            for i in range(3):
-                att[i] += rate[i] * h + 0.5 * al[i] * h * h
-                rate[i] += al[i] * h
+        if n_att:
+            recent = list(samples)
+            for h, al, _ in recent[len(recent) - n_att:]:
+                for i in range(3):
+                    att[i] += rate[i] * h + 0.5 * al[i] * h * h
+                    rate[i] += al[i] * h
+        self._attitude = (att[0], att[1], att[2])
+        self._rate = (rate[0], rate[1], rate[2])
+        return self._attitude, self._rate
 
+    def update_position(
+        self, position_m: Triple, velocity_m_s: Triple,
+        body_to_com_m: Triple = (0.0, 0.0, 0.0), body_to_com_rate_m_s: Triple = (0.0, 0.0, 0.0),
+    ) -> PoseEstimate:
+        """Second half of a tick: the current estimate from the latest (delayed) position
+        [m] and velocity [m/s] and the body-to-CoM offset [m] and rate [m/s] now."""
+        c = self.config
+        dt = self._dt
+        n_pos = self._ticks(c.position_delay_s, dt)
+        recent = list(self._samples)
         # position: on the vehicle CoM (measurement + the offset as it was then)
         offsets = self._offsets
         offsets.append((body_to_com_m, body_to_com_rate_m_s))
@@ -173,9 +191,18 @@ class PosePredictor:
         self.last = PoseEstimate(
             (pos[0] - off[0], pos[1] - off[1], pos[2] - off[2]),
             (vel[0] - offd[0], vel[1] - offd[1], vel[2] - offd[2]),
-            (att[0], att[1], att[2]), (rate[0], rate[1], rate[2]), (vel[0], vel[1], vel[2]),
+            self._attitude, self._rate, (vel[0], vel[1], vel[2]),
         )
         return self.last
+
+    def update(
+        self, dt: float, position_m: Triple, velocity_m_s: Triple, attitude_rad: Triple,
+        euler_rate_rad_s: Triple, thrust_n: float, torque_nm: Triple, contact_force_n: float = 0.0,
+        body_to_com_m: Triple = (0.0, 0.0, 0.0), body_to_com_rate_m_s: Triple = (0.0, 0.0, 0.0),
+    ) -> PoseEstimate:
+        """Both halves of a tick with a known CoM offset (see :meth:`predict_attitude`)."""
+        self.predict_attitude(dt, attitude_rad, euler_rate_rad_s, thrust_n, torque_nm, contact_force_n)
+        return self.update_position(position_m, velocity_m_s, body_to_com_m, body_to_com_rate_m_s)
 
 
 def arm_com_offset(

@@ -53,6 +53,18 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
+def _csv_groups(columns: dict[str, np.ndarray]) -> dict[str, list[str]]:
+    """Columns per CSV file: one file when all columns have one length; otherwise one per
+    prefix (``arm.*`` at the arm's rate, ``platform.*`` at the platform's), suffixed ``-arm``..."""
+    names = list(columns)
+    if len({len(columns[n]) for n in names}) <= 1:
+        return {"": names}
+    groups: dict[str, list[str]] = {}
+    for n in names:
+        groups.setdefault("-" + n.split(".", 1)[0], []).append(n)
+    return groups
+
+
 def write_results(results: Sequence[StudyResult], out_dir: Path, compare: bool) -> list[Path]:
     """metrics.json (one object, or one per controller with ``compare``), CSV and weights."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -62,14 +74,14 @@ def write_results(results: Sequence[StudyResult], out_dir: Path, compare: bool) 
     paths = [out_dir / "metrics.json"]
     paths[0].write_text(json.dumps(metrics, indent=2) + "\n")
     for r in results:
-        path = out_dir / f"timeseries-{r.controller}.csv"
-        names = list(r.columns)
-        data = np.column_stack([r.columns[n] for n in names]) if names else np.zeros((0, 0))
-        with path.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(names)
-            writer.writerows(np.round(data, 9).tolist())
-        paths.append(path)
+        for suffix, names in _csv_groups(r.columns).items():
+            path = out_dir / f"timeseries-{r.controller}{suffix}.csv"
+            data = np.column_stack([r.columns[n] for n in names]) if names else np.zeros((0, 0))
+            with path.open("w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(names)
+                writer.writerows(np.round(data, 9).tolist())
+            paths.append(path)
         if r.weights:
             wpath = out_dir / f"weights-{r.controller}.npz"
             np.savez(wpath, **r.weights)  # type: ignore[arg-type]

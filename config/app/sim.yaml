@@ -1,5 +1,5 @@
 # The app on the desk: every device simulated in-process (`companion --sim`).
-include: [../vehicle.yaml, ../gains.yaml, ../plant.yaml]
+include: [../vehicle.yaml, ../gains.yaml, ../plant.yaml, ../realistic.yaml]
 app:
   mission: paper
   controller: rbfnn
@@ -20,8 +20,7 @@ sim:
   start_position_m: [0.0, 0.0, 0.0]
   wall_x_m: 1.7479           # goto x (1.0) + the approach target's x (0.7479)
   seed: 1
-sensors:
-  # Ideal sensors for now: the app does not yet run the pose predictor and filters that
-  # the realistic sensor model needs (see realistic-coupled in the studies); with
-  # `--set sensors.enabled=true` the vehicle flies, but the contact is not yet held.
-  enabled: false
+# Realistic sensors (noise, bias, quantisation, delay) and the controller-side latency
+# compensation they need, from ../realistic.yaml. For ideal sensors set both
+# `sensors.enabled=false` and `estimation.enabled=false`: the predictor would otherwise
+# predict through latencies that are not there.

@@ -1,0 +1,41 @@
+# Realistic sensors and what the controllers need for them: the sensor model of
+# plant.yaml switched on, latency compensation and filtering on the controller side, and
+# gentler translation gains.
+# Included by the realistic-coupled scenario and the app's sim profile (config/app/sim.yaml).
+sensors:
+  enabled: true
+# While the tool presses on the wall the platform's pitch is scheduled by Eq. 12 from the
+# desired force and x only trims slow drift: every x correction is a pitch change, and the
+# arm has to undo each milliradian of pitch (~0.4 mm of tool, ~4 N on this wall) in its
+# own loop. The arm absorbs the platform's slow drift kinematically (level frame).
+platform:
+  contact_x:    # lambda = kappa = 5 /s (a quarter of the free-flight x gains)
+    surface: {alpha1: 2.625, beta1: 0.125, mu1: 3, nu1: 5, eps: 0.001}
+    reaching: {alpha2: 0.625, beta2: 0.125, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.05, boundary_layer: 0.02}
+  # y and z at half the ideal-sensor gains (lambda = kappa = 10 /s and 40 /s): with 5 ms of
+  # position latency the full gains chase the body's jiggle against the arm
+  y:
+    surface: {alpha1: 5.25, beta1: 0.25, mu1: 3, nu1: 5, eps: 0.001}
+    reaching: {alpha2: 1.25, beta2: 0.25, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.1, boundary_layer: 0.02}
+  z:
+    surface: {alpha1: 21.0, beta1: 1.0, mu1: 3, nu1: 5, eps: 0.001}
+    reaching: {alpha2: 5.0, beta2: 1.0, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.4, boundary_layer: 0.02}
+# Latency compensation and filtering on the controller side (companion.vehicle_control,
+# companion.control.state_predictor). Without it the 2 ms old pitch rate in the arm's
+# level-frame joint rate (qd1 - pitch rate) and in the attitude loop, and the 5 ms old
+# velocity in the z and y loops, make the arm, the body and the wall oscillate (~40 Hz).
+estimation:
+  enabled: true
+  attitude_latency_s: 0.002     # = sensors.attitude_delay_s (nominal, from the time stamps)
+  position_latency_s: 0.005     # = sensors.pose_delay_s
+  # mocap position on the vehicle CoM: complementary filter (thrust model at high
+  # frequency), so 0.2 mm of mocap noise does not reach the x/y/z loops as torque noise
+  position_bandwidth_hz: 2.0
+  velocity_bandwidth_hz: 3.0
+  # while pressing, the arm's wall distance is the tool's own measurement
+  # (x_tool(q_level) - F / k_t): mocap noise and the attitude's slow wander are common to
+  # the tool and its reference and drop out (a 1 mrad wander would otherwise be ~0.3 mm of
+  # tool, ~0.3 N through the impedance: measured 0.57 N without this). 400 Hz at a 1 kHz
+  # loop: nearly pass-through.
+  contact_wall_bandwidth_hz: 400.0
+  contact_wall_min_force_n: 0.5
