@@ -332,7 +332,11 @@ class SimForceSensor(AsyncDevice):
                 acc[k] += v
             got += 1
             if got == samples:
-                loop.call_soon_threadsafe(lambda: done.done() or done.set_result(None))
+                loop.call_soon_threadsafe(_finish)
+
+        def _finish() -> None:
+            if not done.done():
+                done.set_result(None)
 
         self.world.force_listeners.append(on_sample)
         try:
