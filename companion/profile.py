@@ -245,6 +245,9 @@ class EstimationCfg(Strict):
     position_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=100.0,
                                       doc="complementary filter on the CoM position (0 = prediction only)")
     velocity_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=100.0, doc="velocity measurement blend")
+    translation_offset_bandwidth_hz: float = _f(
+        0.0, unit="Hz", ge=0.0, le=500.0,
+        doc="translation loops: body velocity below this, vehicle-CoM velocity above (0 = body)")
     contact_wall_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=400.0,
                                           doc="wall distance from the tool's contact below this (0 = off)")
     contact_wall_min_force_n: float = _f(0.5, unit="N", ge=0.0, le=50.0, doc="contact threshold for it")

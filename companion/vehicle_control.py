@@ -46,12 +46,18 @@ Triple = tuple[float, float, float]
 
 @dataclass(frozen=True, slots=True)
 class Pose:
-    """Measured platform pose: position [m], velocity [m/s], Euler angles [rad] and rates [rad/s]."""
+    """Platform pose: position [m], velocity [m/s], Euler angles [rad] and rates [rad/s].
+
+    ``translation_velocity_m_s``: the velocity [m/s] the platform's translation loops damp,
+    when an estimate provides it (None: ``velocity_m_s``): the body's at low frequency, the
+    vehicle centre of mass's at high frequency (state_predictor). The arm's base motion is
+    the body's ``velocity_m_s``."""
 
     position_m: Triple
     velocity_m_s: Triple
     attitude_rad: Triple
     euler_rate_rad_s: Triple
+    translation_velocity_m_s: Triple | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,7 +151,8 @@ class VehicleController:
             self.link_masses_kg, self.arm.kinematics.lengths3, self.platform.model.mass_kg,
         )
         e = self.predictor.update_position(pose.position_m, pose.velocity_m_s, off, off_rate)
-        self.pose_estimate = Pose(e.position_m, e.velocity_m_s, e.attitude_rad, e.euler_rate_rad_s)
+        self.pose_estimate = Pose(e.position_m, e.velocity_m_s, e.attitude_rad, e.euler_rate_rad_s,
+                                  e.translation_velocity_m_s)
         return self.pose_estimate
 
     def _nominal_torque(self, platform_torque_nm: Triple) -> Triple:
@@ -244,7 +251,10 @@ class VehicleController:
 
         ``reaction_feedforward=False``: the law's torques alone; the caller then adds the
         cancellation every arm period with :meth:`rotor_torque` (what the study does)."""
-        state = PlatformState(pose.position_m, pose.velocity_m_s, pose.attitude_rad, pose.euler_rate_rad_s)
+        # without the body's fast swing about the vehicle CoM (state_predictor docstring)
+        tv = pose.translation_velocity_m_s
+        velocity = tv if tv is not None else pose.velocity_m_s
+        state = PlatformState(pose.position_m, velocity, pose.attitude_rad, pose.euler_rate_rad_s)
         if reaction_feedforward and self.platform.mode is OutputMode.THRUST_TORQUE:
             reaction = arm_reaction_pitch_torque_nm(
                 self.last_arm_torque[0],

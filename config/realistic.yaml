@@ -32,6 +32,10 @@ estimation:
   # frequency), so 0.2 mm of mocap noise does not reach the x/y/z loops as torque noise
   position_bandwidth_hz: 2.0
   velocity_bandwidth_hz: 3.0
+  # the x/y/z loops damp the body's velocity below this and the vehicle CoM's above it:
+  # the body's fast swing about the CoM (0.7 kg of arm) fed back through x makes the pitch
+  # setpoint and torque alternate every platform step
+  translation_offset_bandwidth_hz: 20.0
   # while pressing, the arm's wall distance is the tool's own measurement
   # (x_tool(q_level) - F / k_t): mocap noise and the attitude's slow wander are common to
   # the tool and its reference and drop out (a 1 mrad wander would otherwise be ~0.3 mm of

@@ -32,7 +32,12 @@ rate [m/s], the filter and the forward integration run on the vehicle CoM (for w
 thrust model is right), and the estimate returns the body position and velocity now plus
 the CoM velocity (``com_velocity_m_s``): the platform's translation loops, whose model is
 the whole vehicle, should damp the CoM velocity, not the body's jiggle (with a 5 ms old
-body velocity they otherwise chase it and the contact force runs away).
+body velocity they otherwise chase it and the contact force runs away). The estimate's
+``translation_velocity_m_s`` is for them: the body velocity below
+``translation_offset_bandwidth_hz``, the CoM velocity above. Above it the body swings about
+the CoM whenever its pitch rate changes, and a torque step changes the predicted pitch rate
+by ``alpha * latency`` at once; fed back through the x loop, that closes a loop at the
+platform rate's Nyquist frequency (pitch setpoint and torque alternating every step).
 
 Time steps: call :meth:`PosePredictor.predict_attitude` and then
 :meth:`PosePredictor.update_position` once per control tick with the tick length
@@ -61,6 +66,7 @@ class PredictorConfig:
     position_bandwidth_hz: float = 0.0
     velocity_bandwidth_hz: float = 0.0
     damping: float = 0.7
+    translation_offset_bandwidth_hz: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,6 +78,7 @@ class PoseEstimate:
     attitude_rad: Triple
     euler_rate_rad_s: Triple
     com_velocity_m_s: Triple = (0.0, 0.0, 0.0)
+    translation_velocity_m_s: Triple = (0.0, 0.0, 0.0)
 
 
 def _thrust_direction(att: Triple) -> Triple:
@@ -92,6 +99,7 @@ class PosePredictor:
         self._p: list[float] | None = None  # complementary filter state at the delayed horizon
         self._v: list[float] = [0.0, 0.0, 0.0]
         self._dt = 0.0
+        self._offset_rate_lp: list[float] | None = None
         self._attitude: Triple = (0.0, 0.0, 0.0)
         self._rate: Triple = (0.0, 0.0, 0.0)
         self.last: PoseEstimate | None = None
@@ -188,10 +196,19 @@ class PosePredictor:
                 pos[i] += vel[i] * h + 0.5 * al[i] * h * h
                 vel[i] += al[i] * h
         off, offd = body_to_com_m, body_to_com_rate_m_s
+        # velocity for the translation loops: the body's below the bandwidth, the CoM's above
+        lp = self._offset_rate_lp
+        if lp is None or c.translation_offset_bandwidth_hz <= 0.0:
+            lp = self._offset_rate_lp = list(offd)
+        else:
+            a = 1.0 - math.exp(-2.0 * math.pi * c.translation_offset_bandwidth_hz * dt)
+            for i in range(3):
+                lp[i] += a * (offd[i] - lp[i])
         self.last = PoseEstimate(
             (pos[0] - off[0], pos[1] - off[1], pos[2] - off[2]),
             (vel[0] - offd[0], vel[1] - offd[1], vel[2] - offd[2]),
             self._attitude, self._rate, (vel[0], vel[1], vel[2]),
+            (vel[0] - lp[0], vel[1] - lp[1], vel[2] - lp[2]),
         )
         return self.last
 

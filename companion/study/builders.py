@@ -163,7 +163,7 @@ def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVari
         predictor = PosePredictor(PredictorConfig(
             v.platform.mass_kg, v.platform.inertia_kg_m2, v.platform.gravity_m_s2,
             est.attitude_latency_s, est.position_latency_s, est.position_bandwidth_hz,
-            est.velocity_bandwidth_hz,
+            est.velocity_bandwidth_hz, translation_offset_bandwidth_hz=est.translation_offset_bandwidth_hz,
         ))
     return VehicleController(
         build_platform_controller(profile, variant), build_arm_controller(profile, variant),
