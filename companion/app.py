@@ -36,7 +36,7 @@ from companion.app_profile import AppProfile
 from companion.control.platform_controller import OutputMode, PlatformReference
 from companion.control.trajectory import QuinticSegment
 from companion.control.variants import ControllerVariant
-from companion.control.wall_estimator import WallPositionEstimator
+from companion.control.wall_estimator import PenetrationMonitor, WallPositionEstimator
 from companion.devices import DeviceSet, build_devices
 from companion.drivers.base import AttitudeSetpoint, JointTorqueCommand, ThrustTorqueSetpoint
 from companion.mission import Mission
@@ -120,6 +120,7 @@ class App:
             WallPositionEstimator.series_stiffness(imp.stiffness_n_m, imp.target_stiffness_n_m),
             profile.app.wall_estimation_rate_1_s,
         )
+        self.penetration = PenetrationMonitor(imp.target_stiffness_n_m)  # the wall k_t assumed
         self.out_dir = options.out_dir or Path(profile.app.log_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.recorder = Recorder(self.out_dir / "flight.mcap")
@@ -283,16 +284,25 @@ class App:
             )
             obs.tool_level = vc.last_tool  # forward kinematics of q_level, done by the step
         else:
-            force_sp, rate = sp.desired_force(t)
             if not vc.in_contact:
                 self.wall_estimator.reset()
+                self.penetration.reset()
+            if not sp.touched and force >= sp.touch_force_n:
+                # the guarded move found the wall: it is here, and the force profile starts now
+                tool_x = obs.arm_base_x_m + vc.arm.kinematics.forward(q_level)[0]
+                sp.wall_x_m = self.penetration.touched(tool_x, force)
+                sp.force_t0 = t
+                sp.touched = True
+            force_sp, rate = sp.desired_force(t)
             if force_sp > 0.5 and math.isnan(sp.release_t0):
                 self.wall_estimator.update(dt, force_sp, force)
-            wall = sp.wall_x_m + self.wall_estimator.offset_m
+            wall = sp.wall_x_m + sp.search_advance(t) + self.wall_estimator.offset_m - sp.wall_backoff(t)
             target = ContactTarget(wall, sp.tool_target[1], sp.tool_target[2], force_sp, rate)
             cmd = vc.arm_contact_step(dt, pose, q, qd, force, target)
             obs.tool_level = vc.last_tool
-            self._contact_checks(t, force, obs.arm_base_x_m + obs.tool_level[0] - sp.wall_x_m)
+            search_end = sp.wall_x_m + sp.touch_travel_m
+            penetration = self.penetration.update(obs.arm_base_x_m + obs.tool_level[0], search_end)
+            self._contact_checks(t, force, penetration)
             if sp.in_hold_segment:
                 self._hold_sample(force, force_sp)
         d.joints.send_torques(JointTorqueCommand(t, cmd.torque_nm))

@@ -177,6 +177,13 @@ class ContactPhase(_Phase):
     profile: list[Segment] = Field(min_length=1, max_length=100, description="force profile segments")
     max_force_n: float = _f(unit="N", gt=0.0, le=50.0)
     max_penetration_m: float = _f(unit="m", gt=0.0, le=0.05, doc="tool past the wall surface")
+    # the wall is known only roughly (from where the approach ended): the tool moves on
+    # towards it at touch_speed_m_s until the force reaches touch_force_n, and the profile
+    # starts there (a guarded move: no force is asked for, and no contact pitch flown,
+    # before the tool touches)
+    touch_force_n: float = _f(0.3, unit="N", gt=0.0, le=5.0, doc="force that marks the touch")
+    touch_speed_m_s: float = _f(0.01, unit="m/s", gt=0.0, le=0.1, doc="tool speed towards the wall")
+    touch_travel_m: float = _f(0.03, unit="m", gt=0.0, le=0.2, doc="search distance past the assumed wall")
 
     @model_validator(mode="after")
     def _within_limit(self) -> ContactPhase:
@@ -185,9 +192,13 @@ class ContactPhase(_Phase):
             raise ValueError(
                 f"the profile reaches {profile.peak_n():g} N, above max_force_n = {self.max_force_n:g} N"
             )
-        if profile.duration_s > self.timeout_s:
+        if self.touch_force_n >= self.max_force_n:
+            raise ValueError(f"touch_force_n must be below max_force_n = {self.max_force_n:g} N")
+        search_s = self.touch_travel_m / self.touch_speed_m_s
+        if profile.duration_s + search_s > self.timeout_s:
             raise ValueError(
-                f"the profile lasts {profile.duration_s:g} s, longer than timeout_s = {self.timeout_s:g} s"
+                f"the profile lasts {profile.duration_s:g} s and the search for the wall up to "
+                f"{search_s:g} s: longer than timeout_s = {self.timeout_s:g} s"
             )
         return self
 

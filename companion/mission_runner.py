@@ -70,6 +70,31 @@ class Setpoints:
     release_s: float = 1.0
     in_hold_segment: bool = False
     phase: str = "idle"
+    # after the force is released, the tool backs off the wall in task space before the
+    # joint-space retract (a joint path starts along the wall, and the body's motion
+    # would bump the tool back into it)
+    backoff_t0: float = math.nan
+    backoff_s: float = 0.5
+    backoff_m: float = 0.02
+    # guarded move to the wall (ContactPhase.touch_*): the arm loop sets `touched` and
+    # `force_t0` when the force first reaches `touch_force_n`
+    touched: bool = True
+    touch_t0: float = 0.0
+    touch_force_n: float = 0.3
+    touch_speed_m_s: float = 0.01
+    touch_travel_m: float = 0.03
+
+    def search_advance(self, t: float) -> float:
+        """How far [m] past the assumed wall the tool's target has moved in the search at ``t``."""
+        if self.touched:
+            return 0.0
+        return min(self.touch_travel_m, self.touch_speed_m_s * max(0.0, t - self.touch_t0))
+
+    def wall_backoff(self, t: float) -> float:
+        """How far [m] the tool's wall target is pulled back from the wall at ``t``."""
+        if math.isnan(self.backoff_t0):
+            return 0.0
+        return self.backoff_m * quintic_blend(t, self.backoff_t0, self.backoff_s)[0]
 
     def platform_reference(self, t: float) -> tuple[Triple, Triple, Triple]:
         assert self.platform_path is not None
@@ -81,7 +106,7 @@ class Setpoints:
         if not math.isnan(self.release_t0):
             b, bd, _ = quintic_blend(t, self.release_t0, self.release_s)
             return self.release_from_n * (1.0 - b), -self.release_from_n * bd
-        if self.force_profile is None:
+        if self.force_profile is None or not self.touched:
             return 0.0, 0.0
         return self.force_profile.sample(t - self.force_t0)
 
@@ -277,10 +302,19 @@ class MissionRunner:
         profile = phase.force_profile()
         sp = self.setpoints
         sp.force_profile = profile
-        sp.force_t0 = self.clock.now()
         sp.release_t0 = math.nan
+        sp.touch_force_n = phase.touch_force_n
+        sp.touch_speed_m_s = phase.touch_speed_m_s
+        sp.touch_travel_m = phase.touch_travel_m
+        sp.touch_t0 = sp.force_t0 = self.clock.now()
+        sp.touched = False
         sp.arm_mode = ArmMode.CONTACT
         self.contact_limits = (phase.max_force_n, phase.max_penetration_m)
+        search_end = sp.touch_t0 + phase.touch_travel_m / phase.touch_speed_m_s
+        await self._wait_until(lambda: sp.touched or self.clock.now() >= search_end)
+        if not sp.touched:
+            raise MissionAborted(f"no wall within {phase.touch_travel_m * 1e3:g} mm of where it was assumed")
+        self.event("contact", f"touched the wall at {sp.wall_x_m:.4f} m")
 
         def done() -> bool:
             t = self.clock.now() - sp.force_t0
@@ -306,11 +340,17 @@ class MissionRunner:
 
     async def _retract(self, joints: Triple, duration_s: float) -> None:
         sp = self.setpoints
+        if sp.arm_mode is ArmMode.CONTACT:  # released: back off the wall first
+            sp.release_from_n = 0.0
+            sp.backoff_t0 = self.clock.now()
+            end = sp.backoff_t0 + sp.backoff_s
+            await self._wait_until(lambda: self.clock.now() >= end)
         now = self.clock.now()
         sp.arm_path = QuinticSegment(now, duration_s, self.obs.q_level, joints)
         sp.arm_mode = ArmMode.JOINT
         sp.force_profile = None
         sp.release_t0 = math.nan
+        sp.backoff_t0 = math.nan
         end = now + duration_s
         await self._wait_until(lambda: self.clock.now() >= end)
 

@@ -40,3 +40,36 @@ class WallPositionEstimator:
         offset = self.offset_m + dt * self.gain * (force_desired_n - force_measured_n)
         self.offset_m = max(-self.max_offset_m, min(self.max_offset_m, offset))
         return self.offset_m
+
+
+class PenetrationMonitor:
+    """How far the tool is past the wall surface [m], for the contact limit.
+
+    Until :meth:`touched` is called, against a surface given with each sample (the app
+    passes the far end of the search for the wall); from then on, against the point where
+    the tool touched: the tool's world x then, from the same pose estimate, minus the
+    wall's deflection at the touch force (``F / wall_stiffness``). The touch point shares
+    the pose estimate's slow errors with every later sample, so they drop out of the
+    difference (measured against the wall assumed from one pose sample at the end of the
+    approach, a pitch transient there showed as millimetres of penetration).
+    """
+
+    def __init__(self, wall_stiffness_n_m: float) -> None:
+        if wall_stiffness_n_m <= 0.0:
+            raise ValueError("wall stiffness must be > 0 N/m")
+        self.wall_stiffness_n_m = wall_stiffness_n_m
+        self.touch_x_m: float | None = None
+
+    def reset(self) -> None:
+        """Forget the touch point (a new contact phase)."""
+        self.touch_x_m = None
+
+    def touched(self, tool_world_x_m: float, force_n: float) -> float:
+        """Record the touch; returns the wall surface's world x [m]."""
+        self.touch_x_m = tool_world_x_m - max(0.0, force_n) / self.wall_stiffness_n_m
+        return self.touch_x_m
+
+    def update(self, tool_world_x_m: float, surface_before_touch_x_m: float) -> float:
+        """Penetration [m] (negative: short of the surface) for one sample."""
+        surface = self.touch_x_m if self.touch_x_m is not None else surface_before_touch_x_m
+        return tool_world_x_m - surface
