@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 import math
 import types
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
@@ -35,7 +35,13 @@ class ProfileError(Exception):
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    """Base of every profile section: unknown keys refused, frozen, floats finite.
+
+    NaN and inf are refused everywhere (a NaN position or gain would pass every range check
+    it is not compared with); a field where inf means "no bound" says so (``allow_inf``).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _f(
@@ -47,8 +53,14 @@ def _f(
     le: float | None = None,
     lt: float | None = None,
     doc: str = "",
+    allow_inf: bool = False,
 ) -> Any:
-    return Field(default, ge=ge, gt=gt, le=le, lt=lt, description=f"{doc} [{unit}]".strip())
+    """A profile field: default, unit, range (ge/gt/le/lt) and doc. ``allow_inf``: +-inf is
+    a valid value (e.g. "no bound"); NaN is still refused by the range."""
+    return Field(
+        default, ge=ge, gt=gt, le=le, lt=lt, description=f"{doc} [{unit}]".strip(),
+        allow_inf_nan=True if allow_inf else None,
+    )
 
 
 Vec3 = tuple[float, float, float]
@@ -119,7 +131,9 @@ class PlatformNetworkCfg(Strict):
     width: float = _f(unit="-", gt=0.0, le=100.0)
     learning_rate: float = _f(unit="-", ge=0.0, le=1e4, doc="xi")
     leakage: float = _f(0.0, unit="1/s", ge=0.0, le=100.0)
-    max_weight_norm: float = _f(math.inf, unit="-", gt=0.0)
+    max_weight_norm: float = _f(
+        math.inf, unit="-", gt=0.0, allow_inf=True, doc="projection bound (inf = none)"
+    )
     dead_zone: float = _f(0.0, unit="unit of s", ge=0.0, le=10.0)
     input_scale: tuple[float, float, float, float, float] = _f((1.0,) * 5, unit="unit of input")
     bias_unit: bool = False
@@ -161,7 +175,7 @@ class ResidualNetworkCfg(Strict):
     seed: int = _f(unit="-", ge=0)
     learning_rate: float = _f(unit="-", ge=0.0, le=1e5, doc="Gamma")
     leakage: float = _f(0.0, unit="1/s", ge=0.0, le=100.0)
-    max_weight_norm: float = _f(unit="N m", gt=0.0)
+    max_weight_norm: float = _f(unit="N m", gt=0.0, allow_inf=True, doc="projection bound (inf = none)")
     dead_zone: float = _f(unit="rad/s", ge=0.0, le=1.0)
     posture_centre_rad: Vec3 = _f(unit="rad")
     posture_scale_rad: float = _f(unit="rad", gt=0.0)
@@ -248,6 +262,9 @@ class EstimationCfg(Strict):
     translation_offset_bandwidth_hz: float = _f(
         0.0, unit="Hz", ge=0.0, le=500.0,
         doc="translation loops: body velocity below this, vehicle-CoM velocity above (0 = body)")
+    autopilot_attitude_wn_rad_s: Vec3 | None = _f(
+        None, unit="rad/s", doc="attitude mode: natural frequency of the autopilot's attitude loop per axis")
+    autopilot_attitude_zeta: float = _f(0.85, unit="-", gt=0.0, le=2.0, doc="its damping")
     contact_wall_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=400.0,
                                           doc="wall distance from the tool's contact below this (0 = off)")
     contact_wall_min_force_n: float = _f(0.5, unit="N", ge=0.0, le=50.0, doc="contact threshold for it")
@@ -420,6 +437,54 @@ def _field_at(model: type[BaseModel], dotted: str) -> FieldInfo | None:
     return info
 
 
+def _locate(model: type[BaseModel], loc: Sequence[Any]) -> tuple[str, FieldInfo | None, Any]:
+    """The YAML path of a pydantic error location, its field, and the item annotation.
+
+    pydantic puts the tag of a discriminated union into the location
+    (``devices.autopilot.mavlink.url``); the YAML file has no such key, so the tag is left
+    out (``devices.autopilot.url``). List and tuple items keep their index
+    (``devices.joints.servos.1.can_id``). The item annotation (with its ``Annotated``
+    constraints, e.g. of ``PositiveVec3``) is returned when the location ends at an item of
+    a list or tuple of plain values, else None.
+    """
+    current: Any = model
+    info: FieldInfo | None = None
+    item: Any = None
+    path: list[str] = []
+    for part in loc:
+        key = str(part)
+        found = False
+        for member in _members(current):
+            origin = get_origin(member)
+            if origin in (list, tuple) and key.isdigit():
+                args = get_args(member)
+                index = int(key)
+                item = args[0] if origin is list or (len(args) == 2 and args[1] is Ellipsis) else (
+                    args[index] if index < len(args) else Any
+                )
+                current, found = item, True
+                path.append(key)
+                break
+            if isinstance(member, type) and issubclass(member, BaseModel):
+                if key in member.model_fields:
+                    info = member.model_fields[key]
+                    current, found = info.annotation, True
+                    item = None
+                    path.append(key)
+                    break
+                if any(get_origin(f.annotation) is Literal and key in get_args(f.annotation)
+                       for f in member.model_fields.values()):
+                    current, found = member, True  # the union's tag value: not a YAML key
+                    break
+        if not found:
+            path.append(key)
+            info, item = None, None
+            current = Any
+    if isinstance(_model_of(item), type) and issubclass(_model_of(item), BaseModel):
+        item = None  # an item that is a section (a phase, a servo): no range of its own
+    return ".".join(path), info, item
+
+
 def _model_of(annotation: Any) -> Any:
     """The BaseModel class inside ``X`` or ``X | None``, else the annotation."""
     for member in _members(annotation):
@@ -439,15 +504,37 @@ def leaf_keys(model: type[BaseModel] = StudyProfile, prefix: str = "") -> Iterat
             yield key
 
 
-def allowed_range(info: FieldInfo) -> str:
-    """Human text of a field's range and unit, from its metadata."""
+def _bounds(metadata: Iterable[Any]) -> list[str]:
+    """``>= 0.0``-style texts of the ge/gt/le/lt constraints in pydantic metadata."""
     bounds: list[str] = []
-    for meta in info.metadata:
+    for meta in metadata:
         for attr, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<")):
             value = getattr(meta, attr, None)
             if value is not None:
                 bounds.append(f"{sym} {value}")
-    annotation = info.annotation
+        for attr, text in (("min_length", "at least {} items"), ("max_length", "at most {} items")):
+            value = getattr(meta, attr, None)
+            if value is not None:
+                bounds.append(text.format(value))
+        if isinstance(meta, FieldInfo):  # Annotated[float, Field(gt=0)] of a tuple item
+            bounds += _bounds(meta.metadata)
+    if len(bounds) >= 2 and bounds[-2].startswith("at least ") and bounds[-1].startswith("at most "):
+        low, high = bounds[-2].split()[2], bounds[-1].split()[2]
+        if low == high:
+            bounds[-2:] = [f"exactly {low} items"]
+    return bounds
+
+
+def allowed_range(info: FieldInfo, item: Any = None) -> str:
+    """Human text of a field's range and unit, from its metadata.
+
+    ``item``: the annotation of one item of a tuple/list field, when the problem is that
+    item; its constraints come first (``each > 0.0``) and its type stands for the field's.
+    """
+    item_bounds = _bounds(get_args(item)[1:]) if get_origin(item) is Annotated else []
+    bounds = ["each " + " and ".join(item_bounds)] if item_bounds else []
+    bounds += _bounds(info.metadata)
+    annotation = info.annotation if item is None else _unwrap(item)
     choices = getattr(annotation, "__args__", None)
     if getattr(annotation, "__origin__", None) is Literal and choices:
         bounds.append("one of " + ", ".join(str(c) for c in choices))
@@ -505,16 +592,19 @@ def validate_tree(tree: dict[str, Any], source: str, model: type[BaseModel] = St
     except ValidationError as err:
         problems = []
         for e in err.errors():
-            loc = ".".join(str(p) for p in e["loc"] if not isinstance(p, int) or True)
-            info = _field_at(model, ".".join(str(p) for p in e["loc"]))
+            loc, info, item = _locate(model, e["loc"])
+            is_tag = e["type"] in ("union_tag_invalid", "union_tag_not_found")
+            if is_tag:  # the tag field itself is the problem: name it (devices.autopilot.backend)
+                tag = str((e.get("ctx") or {}).get("discriminator", "")).strip("'")
+                loc = f"{loc}.{tag}" if loc and tag else loc or tag
             got = e.get("input")
             got_text = "" if isinstance(got, dict) else f", got {got!r}"
-            is_section = (
-                info is not None
-                and isinstance(_model_of(info.annotation), type)
-                and issubclass(_model_of(info.annotation), BaseModel)
+            annotation = _model_of(info.annotation) if info is not None and item is None else None
+            is_section = isinstance(annotation, type) and issubclass(annotation, BaseModel)
+            allowed = (
+                f" (allowed: {allowed_range(info, item)})"
+                if info is not None and not is_section and not is_tag else ""
             )
-            allowed = f" (allowed: {allowed_range(info)})" if info is not None and not is_section else ""
             problems.append(f"{source}: {loc or '<top>'}: {e['msg']}{got_text}{allowed}")
         raise ProfileError(problems) from err
 

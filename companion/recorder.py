@@ -33,15 +33,21 @@ once per ``flush_interval_s`` rather than once per drain. With an mcap library l
 ``Writer.flush`` (older than the installed one) the recorder falls back to unchunked writing,
 where every drain reaches the file.
 
-Faults
-------
-No ``OSError`` from writing or fsyncing ever reaches the caller. The recorder counts it,
-warns through :mod:`logging` (rate-limited), keeps the bytes already staged (at most one
-drain's worth) and stops encoding; records keep arriving and wait in a bounded per-channel
-queue (``max_buffered_records``, oldest dropped first, counted in :meth:`Recorder.health`).
-Every following drain retries; when the write succeeds, the queued records are encoded and
-written. Bytes written before a failure are never rewritten, so a file that filled the disk
-stays a valid (possibly footer-less) MCAP.
+Faults (a full disk, an I/O error)
+----------------------------------
+No ``OSError`` from writing or fsyncing ever reaches the caller (``ENOSPC``, ``EIO``,
+``EFBIG``...), so the loops that append and drain fly on. The recorder counts every failed
+attempt, warns **once** per failure episode through :mod:`logging` (and again once when
+writing works again), records both as ``warning`` events on ``/events`` (written once
+there is room, so the log shows where its gap is), keeps the bytes already staged (at most
+one chunk) and stops encoding; records keep arriving and wait in a bounded per-channel
+queue (``max_buffered_records``, oldest dropped first, counted). Every following drain
+retries; when the write succeeds, the queued records are encoded and written. Bytes
+written before a failure are never rewritten, so a file that filled the disk stays a valid
+(possibly footer-less) MCAP that :func:`read_log` reads up to its last complete chunk.
+Records still unwritten when :meth:`Recorder.close` gives up are counted as dropped.
+:meth:`Recorder.health` has the counters, :meth:`Recorder.summary` the flat figures for
+``summary.json`` (``log_write_errors``, ``records_dropped``, ...).
 """
 
 from __future__ import annotations
@@ -129,6 +135,14 @@ def _encode(record: dict[str, object]) -> bytes:
     return text.encode()
 
 
+def _first_record_length(data: bytes) -> int:
+    """Bytes of the MCAP Chunk record (opcode 0x06, uint64 length) that ``data`` starts
+    with; all of ``data`` if it starts with anything else."""
+    if len(data) >= 9 and data[0] == 0x06:
+        return min(len(data), 9 + int.from_bytes(data[1:9], "little"))
+    return len(data)
+
+
 def _ns(t_s: float) -> int:
     """MCAP timestamp (uint64 ns) of a time in seconds; negative or non-finite times give 0."""
     if not math.isfinite(t_s) or t_s <= 0.0:
@@ -177,6 +191,10 @@ class RecorderHealth:
     """Text of the most recent ``OSError``, ``None`` if there never was one."""
     bytes_written: int
     """Bytes of MCAP data that reached the file."""
+    failing: bool = False
+    """The last write attempt failed (disk full, I/O error): records are being held back."""
+    fault_episodes: int = 0
+    """How many times writing started failing after it had worked (each warned once)."""
 
 
 class Channel:
@@ -245,7 +263,10 @@ class Recorder:
         self._writer.start(profile="", library="aerial-companion recorder")
         self._channels: dict[str, Channel] = {}
         self._unwritten = b""  # staged bytes a failed write left behind (retried first)
-        self._in_writer = 0  # records encoded since the last commit (open chunk / unwritten)
+        self._in_writer = 0  # records encoded since the last commit (the open chunk)
+        # committed chunks not yet in the file: [bytes of _unwritten up to the end of the
+        # Chunk record, records in it]
+        self._chunk_ends: deque[list[int]] = deque()
         self._records_written = 0
         self._records_dropped = 0
         self._write_errors = 0
@@ -253,6 +274,7 @@ class Recorder:
         self._bytes_written = 0
         self._last_warn_s = -math.inf
         self._failing = False
+        self._fault_episodes = 0
         self._closed = False
         self._next_commit_s = self._clock() + flush_interval_s
         self._events = self.channel(
@@ -406,14 +428,21 @@ class Recorder:
         )
 
     def _commit(self) -> None:
-        """Close the open chunk, write it, fsync; schedule the next commit."""
+        """Close the open chunk, write it, fsync; schedule the next commit.
+
+        The chunk's records count as written once the bytes of its Chunk record reached the
+        file, even if its message indexes after it did not (a disk that filled in between):
+        :func:`read_log` reads them, so they are not dropped.
+        """
         self._next_commit_s = self._clock() + self.flush_interval_s
         if _CHUNK_CLOSE_AVAILABLE:
             self._writer.flush()
-        committed = self._in_writer
-        if self._write_out():
-            self._records_written += committed
+        data = self._stage.take()
+        if self._in_writer:
+            self._chunk_ends.append([len(self._unwritten) + _first_record_length(data), self._in_writer])
             self._in_writer = 0
+        self._unwritten += data
+        if not self._unwritten or self._retry_unwritten():
             self._fsync()
 
     def _write_out(self) -> bool:
@@ -437,17 +466,30 @@ class Recorder:
         except OSError as exc:
             self._unwritten = data[done:]
             self._bytes_written += done
+            self._written_through(done)
             self._fault("write", exc)
             return False
         self._unwritten = b""
         self._bytes_written += done
+        self._written_through(done)
         if not _CHUNK_CLOSE_AVAILABLE:  # pragma: no cover - old mcap: every message is out
             self._records_written += self._in_writer
             self._in_writer = 0
         if self._failing:
             self._failing = False
-            _log.warning("recorder %s: writing works again (%d errors so far)", self.path, self._write_errors)
+            text = (f"writing works again after {self._write_errors} failed attempts; "
+                    f"{self._records_dropped} records dropped so far")
+            _log.warning("recorder %s: %s", self.path, text)
+            self.event(self._clock(), "warning", f"flight log: {text}", records_dropped=self._records_dropped)
         return True
+
+    def _written_through(self, done: int) -> None:
+        """``done`` more bytes of ``_unwritten`` reached the file: count the chunks they end."""
+        ends = self._chunk_ends
+        for end in ends:
+            end[0] -= done
+        while ends and ends[0][0] <= 0:
+            self._records_written += ends.popleft()[1]
 
     def _fsync(self) -> None:
         try:
@@ -456,10 +498,18 @@ class Recorder:
             self._fault("fsync", exc)
 
     def _fault(self, what: str, exc: OSError) -> None:
+        """Count a failed write/fsync/close; warn once when writing starts failing."""
         self._write_errors += 1
         self._last_error = f"{what}: {exc}"
+        if self._failing:
+            return  # the same episode: counted, not warned again
         self._failing = True
-        self._warn(f"{what} failed ({exc}); buffering and retrying on the next drain")
+        self._fault_episodes += 1
+        text = (f"{what} failed ({exc}); the flight goes on, up to {self._max_buffered} records "
+                "per topic are kept in memory (oldest dropped first) and written when the disk "
+                "takes them again")
+        _log.warning("recorder %s: %s", self.path, text)
+        self.event(self._clock(), "warning", f"flight log: {text}", errno=exc.errno)
 
     def _warn(self, text: str) -> None:
         now = self._clock()
@@ -481,6 +531,15 @@ class Recorder:
             self._writer.finish()
             self._write_out()
             self._fsync()
+        if self._unwritten:  # the disk never took them: what is still held is lost
+            lost = self._held()
+            self._records_dropped += lost
+            self._in_writer = 0
+            self._chunk_ends.clear()
+            for chan in self._channels.values():
+                chan._pending.clear()
+            _log.warning("recorder %s: closed with %d records not written (%s); the file is "
+                         "readable up to its last complete chunk", self.path, lost, self._last_error)
         self._closed = True
         try:
             self._file.close()
@@ -496,17 +555,41 @@ class Recorder:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _held(self) -> int:
+        """Records in memory: hot buffers, retry queues, the open chunk, unwritten chunks."""
+        return (self._in_writer + sum(n for _, n in self._chunk_ends)
+                + sum(len(c._buf) + len(c._pending) for c in self._channels.values()))
+
     def health(self) -> RecorderHealth:
         """Counters: records written/buffered/dropped, write errors, last error, bytes."""
-        buffered = self._in_writer + sum(len(c._buf) + len(c._pending) for c in self._channels.values())
         return RecorderHealth(
             records_written=self._records_written,
-            records_buffered=buffered,
+            records_buffered=self._held(),
             records_dropped=self._records_dropped,
             write_errors=self._write_errors,
             last_error=self._last_error,
             bytes_written=self._bytes_written,
+            failing=self._failing,
+            fault_episodes=self._fault_episodes,
         )
+
+    def summary(self) -> dict[str, int | bool | str | None]:
+        """Flat figures of the log's health for ``summary.json``.
+
+        ``log_write_errors``: failed write/fsync/close attempts; ``log_fault_episodes``:
+        times writing started failing; ``records_dropped``: records that never reached the
+        file (queue overflow while the disk was full, malformed, or still held at close);
+        ``records_written``; ``log_failing``: the last attempt failed; ``log_last_error``.
+        """
+        h = self.health()
+        return {
+            "log_write_errors": h.write_errors,
+            "log_fault_episodes": h.fault_episodes,
+            "records_dropped": h.records_dropped,
+            "records_written": h.records_written,
+            "log_failing": h.failing,
+            "log_last_error": h.last_error,
+        }
 
 
 # -- reading ---------------------------------------------------------------------------------

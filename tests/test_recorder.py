@@ -207,17 +207,29 @@ def test_write_failure_is_counted_and_recovers(
     h = rec.health()
     assert h.write_errors == 5 and h.records_written == 0 and h.records_dropped == 0
     assert h.last_error is not None and "No space left" in h.last_error
-    assert h.records_buffered == 100  # 20 in the staged chunk that failed, 80 queued as records
-    assert any("No space left" in r.getMessage() for r in caplog.records)
+    assert h.failing and h.fault_episodes == 1
+    # 20 in the staged chunk that failed, 80 queued as records, 1 warning event on /events
+    assert h.records_buffered == 101
+    warnings = [r.getMessage() for r in caplog.records if "No space left" in r.getMessage()]
+    assert len(warnings) == 1  # once per episode, not once per failed drain
     monkeypatch.setattr(rec._file, "write", real_write)
     clock.now += 1.0
     rec.drain()
     h = rec.health()
-    assert h.records_written == 100 and h.records_buffered == 0 and h.write_errors == 5
+    assert h.records_written == 101 and h.write_errors == 5 and not h.failing
+    assert h.records_buffered == 1  # the "works again" event, written with the next drain
+    assert any("works again" in r.getMessage() for r in caplog.records)
     rec.close()
-    v = read_log(path)["/x"]
+    log = read_log(path)
+    v = log["/x"]
     np.testing.assert_allclose(v["t_s"], np.arange(100) * 0.01)
     np.testing.assert_allclose(v["v"], np.arange(100) * 0.02)
+    texts = list(log[EVENTS_TOPIC]["text"])
+    assert len(texts) == 2 and "No space left" in texts[0] and "works again" in texts[1]
+    assert rec.summary() == {
+        "log_write_errors": 5, "log_fault_episodes": 1, "records_dropped": 0, "records_written": 102,
+        "log_failing": False, "log_last_error": h.last_error,
+    }
     with open(path, "rb") as f:
         assert make_reader(f).get_summary() is not None  # complete file after recovery
 
@@ -275,7 +287,7 @@ def test_bounded_buffer_drops_oldest_and_counts(tmp_path: Path, monkeypatch: pyt
     rec.drain()
     h = rec.health()
     assert h.records_dropped == 150
-    assert h.records_buffered == 110
+    assert h.records_buffered == 111  # 10 in the failed chunk, 100 queued, the warning event
     monkeypatch.setattr(rec._file, "write", real_write)
     rec.close()
     assert list(read_log(path)["/x"]["i"]) == [*range(10), *range(160, 260)]

@@ -279,12 +279,15 @@ def encode_reply(
     error_code: int,
     limits: MitLimits,
 ) -> bytes:
-    """Encode a CubeMars reply (servo side; used by the emulator). Values are clamped."""
+    """Encode a CubeMars reply (servo side; used by the emulator). Values are clamped
+    (temperature °C to -40..215, NaN to -40); units rad, rad/s, N·m, °C."""
     p_i = float_to_uint(position_rad, -limits.p_max_rad, limits.p_max_rad, 16)
     v_i = float_to_uint(velocity_rad_s, -limits.v_max_rad_s, limits.v_max_rad_s, 12)
     t_i = float_to_uint(torque_nm, -limits.t_max_nm, limits.t_max_nm, 12)
-    temp_raw = round(temperature_c) + TEMPERATURE_OFFSET_C if temperature_c == temperature_c else 0
-    temp_raw = min(max(temp_raw, 0), 255)
+    if temperature_c != temperature_c:  # NaN: the lowest code
+        temp_raw = 0
+    else:  # clamp first: round() of an infinite temperature would raise
+        temp_raw = round(min(max(temperature_c + TEMPERATURE_OFFSET_C, 0.0), 255.0))
     return bytes(
         (
             motor_id & 0xFF,

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import hmac
 import math
 import time
 from collections.abc import AsyncIterator, Callable, Mapping
@@ -75,6 +77,10 @@ _DEFAULT_RATES: Mapping[str, float] = MappingProxyType(
 
 
 _T = TypeVar("_T")
+
+#: Long STATUSTEXTs collected at once (chunks of older incomplete ones are discarded).
+_MAX_TEXT_ASSEMBLIES = 4
+
 
 class OffboardNotReadyError(CommandRejectedError):
     """OFFBOARD refused locally: the setpoint stream is not established yet (PX4 rule)."""
@@ -202,6 +208,41 @@ def _validate(cfg: MavlinkConfig, prefix: str) -> tuple[Flavour, Endpoint, dict[
     return flavour, ep, rates
 
 
+class _Parser(mavlink.MAVLink):
+    """pymavlink's MAVLink 2 parser with a signature check that one bad frame cannot poison.
+
+    pymavlink 2.4 stores a stream's timestamp *before* it compares the signature, and the
+    13-byte signature block lies outside the frame CRC. So one signed frame whose timestamp
+    bytes were corrupted on the wire (or forged) moved the stream's timestamp ahead, and
+    every genuine frame after it was refused as a replay: the link went dead (found by
+    tests/test_fuzz_decoders.py). Here the MAVLink signing rules are applied in order --
+    timestamp newer than the stream's last one (a new stream may be at most one minute
+    behind our own timestamp), then the 48-bit SHA-256 signature -- and the timestamps are
+    recorded only for a frame whose signature matched.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        key = signing.secret_key
+        if key is None or len(msgbuf) < 13:
+            return False
+        block = bytes(msgbuf[-13:])  # link id (1), timestamp (6, 10 us units), signature (6)
+        link_id, stamp = block[0], int.from_bytes(block[1:7], "little")
+        stream = (link_id, srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None:
+            if stamp <= last:
+                return False  # replayed or reordered
+        elif stamp + 60 * 100_000 < signing.timestamp:
+            return False  # a new stream more than one minute behind us
+        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, block[7:]):
+            return False
+        signing.stream_timestamps[stream] = stamp
+        signing.timestamp = max(signing.timestamp, stamp)
+        return True
+
+
 class _Writer:
     """File-like object pymavlink's ``MAVLink.send`` writes packed frames to."""
 
@@ -243,8 +284,8 @@ class MavlinkAutopilot(AsyncDevice):
             mass_kg=config.mass_kg, hover_normalised=config.hover_thrust_normalised,
             max_thrust_n=config.max_thrust_n, tau_s=config.thrust_adapt_tau_s,
         ))
-        self._mav = mavlink.MAVLink(_Writer(self), srcSystem=config.system_id,
-                                    srcComponent=config.companion_component_id)
+        self._mav = _Parser(_Writer(self), srcSystem=config.system_id,
+                            srcComponent=config.companion_component_id)
         self._mav.robust_parsing = True
         if config.signing_key_file is not None:
             key = load_signing_key(config.signing_key_file, f"{field_prefix}.signing_key_file")
@@ -355,8 +396,10 @@ class MavlinkAutopilot(AsyncDevice):
     def receive_bytes(self, data: bytes, *, datagram: bool = True) -> int:
         """Feed received bytes to the parser; returns how many valid messages were handled.
 
-        Never raises for bad input: garbage, bad CRC, bad signatures, unknown ids and (for
-        datagrams) a frame truncated at the end of the datagram are counted in health().
+        Never raises for bad input: garbage, bad CRC, bad signatures, unknown ids, (for
+        datagrams) a frame truncated at the end of the datagram, and valid frames whose
+        position, attitude or rates are not finite (``invalid_value``: refused, the state
+        keeps its previous values) are counted in health().
         """
         mav = self._mav
         try:
@@ -423,34 +466,74 @@ class MavlinkAutopilot(AsyncDevice):
             self._link_event.set()
         self._check_status_waiters()
 
+    def _refuse(self, name: str, values: tuple[float, ...]) -> bool:
+        """True (and count ``invalid_value``) if a telemetry frame carries a non-finite value.
+
+        A valid-CRC frame with NaN/inf position, attitude or rates is refused whole: the
+        state keeps its previous values (and ages), so a NaN never reaches the controllers.
+        """
+        if all(math.isfinite(v) for v in values):
+            return False
+        self._errors.count("invalid_value", f"{name} with a non-finite field refused")
+        return True
+
     def _on_attitude(self, m: Any) -> None:
-        self._att = frames.euler_frd_to_flu((m.roll, m.pitch, m.yaw))
-        self._rate = frames.rate_frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
+        att = (float(m.roll), float(m.pitch), float(m.yaw))
+        rate = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
+        if self._refuse("ATTITUDE", att + rate):
+            return
+        self._att = frames.euler_frd_to_flu(att)
+        self._rate = frames.rate_frd_to_flu(rate)
         self._emit_state()
 
     def _on_attitude_quaternion(self, m: Any) -> None:
-        q = frames.quaternion_frd_to_flu((m.q1, m.q2, m.q3, m.q4))
-        self._att = frames.euler_from_quaternion(q)
-        self._rate = frames.rate_frd_to_flu((m.rollspeed, m.pitchspeed, m.yawspeed))
+        q_frd = (float(m.q1), float(m.q2), float(m.q3), float(m.q4))
+        rate = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
+        if self._refuse("ATTITUDE_QUATERNION", q_frd + rate):
+            return
+        if frames.quaternion_norm(q_frd) <= 0.5:  # zero or degenerate: not a rotation
+            self._errors.count("invalid_value", "ATTITUDE_QUATERNION that is no rotation refused")
+            return
+        self._att = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
+        self._rate = frames.rate_frd_to_flu(rate)
         self._emit_state()
 
     def _on_local_position(self, m: Any) -> None:
-        self._pos = frames.ned_to_zup((m.x, m.y, m.z))
-        self._vel = frames.ned_to_zup((m.vx, m.vy, m.vz))
+        pos = (float(m.x), float(m.y), float(m.z))
+        vel = (float(m.vx), float(m.vy), float(m.vz))
+        if self._refuse("LOCAL_POSITION_NED", pos + vel):
+            return
+        self._pos = frames.ned_to_zup(pos)
+        self._vel = frames.ned_to_zup(vel)
         self._emit_state()
 
     def _on_odometry(self, m: Any) -> None:
-        q_frd = tuple(m.q)
+        # MAVLink: NaN velocity, rates or q[0] mean "unknown" and leave that part unchanged;
+        # a position in a local frame must be finite, or the whole frame is refused.
+        q_frd = tuple(float(c) for c in m.q)
+        pos: tuple[float, float, float] | None = None
         if m.frame_id in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
-            self._pos = frames.ned_to_zup((m.x, m.y, m.z))
-        v = (m.vx, m.vy, m.vz)
-        if all(math.isfinite(c) for c in v):
-            if m.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
-                v = frames.rotate_vector(q_frd, v)
+            pos = (float(m.x), float(m.y), float(m.z))
+            if self._refuse("ODOMETRY", pos):
+                return
+        q_ok = all(math.isfinite(c) for c in q_frd) and frames.quaternion_norm(q_frd) > 0.5
+        v = (float(m.vx), float(m.vy), float(m.vz))
+        v_ok = all(math.isfinite(c) for c in v)
+        if v_ok and m.child_frame_id == mavlink.MAV_FRAME_BODY_FRD:
+            if not q_ok:  # a body-frame velocity cannot be rotated without the attitude
+                self._errors.count("invalid_value", "ODOMETRY body velocity without a valid attitude")
+                v_ok = False
+            else:
+                n = frames.quaternion_norm(q_frd)
+                v = frames.rotate_vector(tuple(c / n for c in q_frd), v)
+                v_ok = all(math.isfinite(c) for c in v)
+        w = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
+        if pos is not None:
+            self._pos = frames.ned_to_zup(pos)
+        if v_ok:
             self._vel = frames.ned_to_zup(v)
-        if frames.quaternion_norm(q_frd) > 0.5:
+        if q_ok:
             self._att = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
-        w = (m.rollspeed, m.pitchspeed, m.yawspeed)
         if all(math.isfinite(c) for c in w):
             self._rate = frames.rate_frd_to_flu(w)
         self._emit_state()
@@ -463,17 +546,45 @@ class MavlinkAutopilot(AsyncDevice):
         text = m.text if isinstance(m.text, str) else bytes(m.text).decode("utf-8", "replace")
         text = text.rstrip("\x00")
         msg_id = int(getattr(m, "id", 0))
-        if msg_id != 0:  # chunked text: collect until a short (final) chunk
-            parts = self._text_chunks.setdefault(msg_id, [])
-            parts.append(text)
-            if len(text) == 50:
+        if msg_id != 0:  # chunked text: chunk_seq 0, 1, ... until a short (final) chunk
+            assembled = self._assemble_text(msg_id, int(getattr(m, "chunk_seq", 0)), text)
+            if assembled is None:
                 return
-            text = "".join(self._text_chunks.pop(msg_id))
+            text = assembled
         self._status_text = text
         st = StatusText(self._clock(), int(m.severity), text)
         for q in self._text_queues:
             if _put_drop_oldest(q, st):
                 self._errors.count("dropped", "status_texts() consumer too slow")
+
+    def _assemble_text(self, msg_id: int, chunk_seq: int, text: str) -> str | None:
+        """Collect the chunks of one long STATUSTEXT; the whole text once its last chunk came.
+
+        Chunks must arrive in order (``chunk_seq`` 0, 1, ...); a gap or a repeated id
+        discards the incomplete text (counted ``statustext_lost``). At most
+        ``_MAX_TEXT_ASSEMBLIES`` texts are collected at once (the oldest is discarded), and
+        ``chunk_seq`` is one byte, so a lost last chunk cannot make the buffers grow.
+        """
+        chunks = self._text_chunks
+        parts = chunks.get(msg_id)
+        if chunk_seq == 0:
+            if parts is not None:
+                self._errors.count("statustext_lost", f"STATUSTEXT id {msg_id} restarted")
+                del chunks[msg_id]
+            while len(chunks) >= _MAX_TEXT_ASSEMBLIES:
+                oldest = next(iter(chunks))
+                del chunks[oldest]
+                self._errors.count("statustext_lost", f"STATUSTEXT id {oldest} never completed")
+            parts = chunks[msg_id] = []
+        elif parts is None or len(parts) != chunk_seq:
+            chunks.pop(msg_id, None)
+            self._errors.count("statustext_lost", f"STATUSTEXT id {msg_id}: chunk {chunk_seq} out of order")
+            return None
+        parts.append(text)
+        if len(text) == 50:  # full chunk: more follow
+            return None
+        del chunks[msg_id]
+        return "".join(parts)
 
     def _on_command_ack(self, m: Any) -> None:
         if m.target_system not in (0, self.config.system_id) or m.target_component not in (
