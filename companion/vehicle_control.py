@@ -28,6 +28,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from companion.control.arm_controller import ArmCommand, ArmController, ArmMeasurement, ArmReference, ArmSpace
 from companion.control.impedance import ImpedanceOuterLoop
 from companion.control.platform_controller import (
@@ -101,6 +103,9 @@ class VehicleController:
         contact_wall_bandwidth_hz: float = 0.0,
         wall_stiffness_n_m: float = 10_000.0,
         contact_wall_min_force_n: float = 0.5,
+        autopilot_attitude_wn_rad_s: Triple | None = None,
+        autopilot_attitude_zeta: float = 0.85,
+        joint_command_delay_ticks: int = 0,
     ) -> None:
         """``max_torque_nm``: rotor torque limits for :meth:`rotor_torque` [N m].
         ``predictor``: latency compensation for :meth:`estimate` (None: pass-through).
@@ -109,7 +114,17 @@ class VehicleController:
         ``contact_wall_bandwidth_hz`` [Hz] (0 = off): while the measured force exceeds
         ``contact_wall_min_force_n`` [N], the wall distance in the level frame is blended
         towards the one the tool itself measures, ``x_tool(q_level) - F / wall_stiffness_n_m``
-        (encoders and force sensor), below this bandwidth: see :meth:`wall_distance`."""
+        (encoders and force sensor), below this bandwidth: see :meth:`wall_distance`.
+        ``autopilot_attitude_wn_rad_s`` [rad/s] / ``autopilot_attitude_zeta``: in
+        ``attitude`` mode the torques are the autopilot's, not ours; the predictor then
+        models its attitude loop as a per-axis second-order law (natural frequency, damping)
+        plus the arm's reaction, which nothing cancels there (None: no angular acceleration
+        modelled, the delayed rate is held).
+        ``joint_command_delay_ticks`` (0 or 1): a joint torque command takes effect one arm
+        period after it is sent (MIT servos answer a command with the state they had
+        when it arrived: at 1 kHz the loop sees one period of delay). With 1,
+        :meth:`predict_joints` integrates the measured joints one period ahead under the
+        torque still acting, and :meth:`rotor_torque` cancels the reaction of that torque."""
         self.platform = platform
         self.arm = arm
         self.impedance = impedance
@@ -131,6 +146,11 @@ class VehicleController:
         self.wall_stiffness_n_m = wall_stiffness_n_m
         self.contact_wall_min_force_n = contact_wall_min_force_n
         self._wall_correction_m = 0.0
+        self.autopilot_attitude_wn_rad_s = autopilot_attitude_wn_rad_s
+        self.autopilot_attitude_zeta = autopilot_attitude_zeta
+        self._attitude_setpoint: Triple | None = None
+        self.joint_command_delay_ticks = joint_command_delay_ticks
+        self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float,
                  platform_torque_nm: Triple, contact_force_n: float = 0.0) -> Pose:
@@ -143,8 +163,12 @@ class VehicleController:
             self.pose_estimate = pose
             return pose
         # the arm's share of the CoM offset from this tick's predicted attitude
+        if self.platform.mode is OutputMode.ATTITUDE:
+            body_torque = self._autopilot_torque(pose)
+        else:
+            body_torque = self._nominal_torque(platform_torque_nm)
         att, rate = self.predictor.predict_attitude(dt, pose.attitude_rad, pose.euler_rate_rad_s, thrust_n,
-                                                    self._nominal_torque(platform_torque_nm), contact_force_n)
+                                                    body_torque, contact_force_n)
         pitch, pitch_rate = att[1], rate[1]
         off, off_rate = arm_com_offset(
             (q[0] - pitch, q[1], q[2]), (qd[0] - pitch_rate, qd[1], qd[2]), pitch, pitch_rate, self.mount,
@@ -154,6 +178,27 @@ class VehicleController:
         self.pose_estimate = Pose(e.position_m, e.velocity_m_s, e.attitude_rad, e.euler_rate_rad_s,
                                   e.translation_velocity_m_s)
         return self.pose_estimate
+
+    def _autopilot_torque(self, pose: Pose) -> Triple:
+        """Modelled body torques [N m] in ``attitude`` mode during the tick that ended: the
+        autopilot's attitude loop, ``I (wn^2 (att_sp - att) - 2 zeta wn rate)`` per axis on
+        the last estimate, plus the arm's reaction on pitch (not cancelled in this mode)."""
+        wn = self.autopilot_attitude_wn_rad_s
+        sp = self._attitude_setpoint
+        last = self.predictor.last if self.predictor is not None else None
+        # the joint torque that acted during the period that just ended
+        acting = self._acting_arm_torque if self.joint_command_delay_ticks else self.last_arm_torque
+        reaction = arm_reaction_pitch_torque_nm(
+            acting[0], self.last_force_n, pose.attitude_rad[1], (self.mount[0], self.mount[2]),
+            self.arm_mass_kg, self.g,
+        )
+        if wn is None or sp is None or last is None:
+            return (0.0, reaction, 0.0)
+        inertia = self.platform.model.inertia_kg_m2
+        z = self.autopilot_attitude_zeta
+        att, rate = last.attitude_rad, last.euler_rate_rad_s
+        torque = [inertia[i] * wn[i] * (wn[i] * (sp[i] - att[i]) - 2.0 * z * rate[i]) for i in range(3)]
+        return (torque[0], torque[1] + reaction, torque[2])
 
     def _nominal_torque(self, platform_torque_nm: Triple) -> Triple:
         """The platform law's torques without its residual network's part [N m]: the network
@@ -167,11 +212,38 @@ class VehicleController:
         """Rotor torques [N m]: the platform law's torques plus the cancellation of the arm's
         current reaction (last joint-1 torque and contact force), clipped to the limits.
         Call every arm period, right after :meth:`arm_joint_step` / :meth:`arm_contact_step`."""
+        acting = self._acting_arm_torque if self.joint_command_delay_ticks else self.last_arm_torque
         reaction = arm_reaction_pitch_torque_nm(
-            self.last_arm_torque[0], self.last_force_n, pose.attitude_rad[1], (self.mount[0], self.mount[2]),
+            acting[0], self.last_force_n, pose.attitude_rad[1], (self.mount[0], self.mount[2]),
             self.arm_mass_kg, self.g,
         )
         return add_torque_feedforward(platform_torque_nm, (0.0, -reaction, 0.0), self.max_torque_nm)
+
+    def predict_joints(self, dt: float, pose: Pose, q: Triple, qd: Triple, force_n: float
+                       ) -> tuple[Triple, Triple]:
+        """Joint angles [rad] and rates [rad/s] one arm period ``dt`` [s] ahead, when the
+        servos apply a command one period late (``joint_command_delay_ticks``): the
+        measured state integrated under the torque acting until the new command does,
+        ``B(q) qdd = tau - H(q, qd) qd - V(q) - J_x^T F`` (the arm model of Eq. 31 in the
+        level frame, the wall's force ``F`` [N] along -x at the tool). Without the delay:
+        unchanged."""
+        if not self.joint_command_delay_ticks:
+            return q, qd
+        ql, qdl = self.level_joints(pose, q, qd)
+        model = self.arm.model
+        bias = model.inverse_dynamics(ql, qdl, qdl, (0.0, 0.0, 0.0))
+        jx = self.arm.kinematics.jacobian(ql)[0]
+        tau = self.last_arm_torque  # sent last period: it acts during the coming one
+        rhs = [tau[i] - bias[i] - jx[i] * force_n for i in range(3)]
+        qdd = np.linalg.solve(model.mass_matrix(ql), np.asarray(rhs))
+        # integrated in the level frame (the links' motion there does not see the body's
+        # rotation, only the motors' torques), returned relative to this pose's pitch
+        h = 0.5 * dt * dt
+        ql_next = [float(ql[i] + qdl[i] * dt + h * qdd[i]) for i in range(3)]
+        qdl_next = [float(qdl[i] + dt * qdd[i]) for i in range(3)]
+        pitch, pitch_rate = pose.attitude_rad[1], pose.euler_rate_rad_s[1]
+        return ((ql_next[0] + pitch, ql_next[1], ql_next[2]),
+                (qdl_next[0] + pitch_rate, qdl_next[1], qdl_next[2]))
 
     def base_x(self, pose: Pose) -> tuple[float, float]:
         """World x of the arm base [m] and its rate [m/s], lever swing included."""
@@ -240,6 +312,7 @@ class VehicleController:
         return from_pose + self._wall_correction_m
 
     def _after_arm(self, cmd: ArmCommand, force_n: float, q_level: Triple, ref_tool: Triple) -> None:
+        self._acting_arm_torque = self.last_arm_torque  # still acting for one more period (delay 1)
         self.last_arm_torque = cmd.torque_nm
         self.last_force_n = force_n
         self.last_tool = self.arm.kinematics.forward(q_level)
@@ -273,4 +346,6 @@ class VehicleController:
                 (0.0, -reaction, 0.0),
                 ref.in_contact,
             )
-        return self.platform.step(dt, ref, state)
+        cmd = self.platform.step(dt, ref, state)
+        self._attitude_setpoint = cmd.attitude_rad
+        return cmd

@@ -36,6 +36,11 @@ estimation:
   # the body's fast swing about the CoM (0.7 kg of arm) fed back through x makes the pitch
   # setpoint and torque alternate every platform step
   translation_offset_bandwidth_hz: 20.0
+  # `attitude` output mode (MAVLink): the torques are the autopilot's; the predictor models
+  # its attitude loop (the simulated autopilot's tuning, sim/flight_controller.py; on PX4
+  # the closed-loop bandwidth of MC_*_P / MC_*RATE_*). Unused in thrust_torque mode.
+  autopilot_attitude_wn_rad_s: [35.0, 35.0, 20.0]
+  autopilot_attitude_zeta: 0.85
   # while pressing, the arm's wall distance is the tool's own measurement
   # (x_tool(q_level) - F / k_t): mocap noise and the attitude's slow wander are common to
   # the tool and its reference and drop out (a 1 mrad wander would otherwise be ~0.3 mm of

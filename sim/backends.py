@@ -19,6 +19,7 @@ Units and frames are those of ``drivers/base.py`` (world z-up, body FLU, joint o
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -58,7 +59,10 @@ class SimAutopilot(AsyncDevice):
     controller's PX4-like logic; a refusal raises :class:`CommandRejectedError` with the
     controller's reason. ``link_timeout_s`` [s]: ``status().link_ok`` and
     ``health().connected`` turn False when the newest state is older than this on the
-    world clock.
+    world clock. While the world's autopilot link is cut (``world.set_autopilot_link``) the
+    state and status freeze at their last values, ``link_ok`` is False, setpoints are lost
+    (counted ``link_down``) and commands time out; with only the telemetry cut the state
+    freezes and the rest goes through.
     """
 
     flavour = Flavour.SIM
@@ -71,6 +75,7 @@ class SimAutopilot(AsyncDevice):
         self._samples = 0
         self._seq0 = 0
         self.mocap_poses = 0
+        self._status: AutopilotStatus | None = None
 
     async def _open(self) -> None:
         self._seq0 = self.world.pose_measurement.seq
@@ -82,8 +87,9 @@ class SimAutopilot(AsyncDevice):
 
     def latest_state(self) -> VehicleState | None:
         """Newest platform state through the pose model (None if never opened)."""
-        if self._is_open:
-            m = self.world.pose_measurement
+        w = self.world
+        if self._is_open and w.autopilot_link_up and w.autopilot_telemetry_up:
+            m = w.pose_measurement
             if self._state is None or self._state.seq != m.seq:
                 self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
                                            m.attitude_rad, m.body_rate_rad_s)
@@ -92,24 +98,33 @@ class SimAutopilot(AsyncDevice):
     def _age_s(self) -> float:
         if not self._is_open:
             return math.inf
-        return self.world.t_s - self.world.pose_measurement.t_s
+        w = self.world
+        if not (w.autopilot_link_up and w.autopilot_telemetry_up):
+            return w.t_s - (self._state.stamp_s if self._state is not None else -math.inf)
+        return w.t_s - w.pose_measurement.t_s
 
     def status(self) -> AutopilotStatus:
-        """Armed / mode of the flight controller; link_ok while open and fresh."""
-        fc = self.world.flight_controller
-        texts = self.world.status_texts
-        return AutopilotStatus(
-            stamp_s=self.world.t_s, armed=fc.armed, mode=fc.mode.flight_mode,
-            link_ok=self._age_s() < self.link_timeout_s,
+        """Armed / mode / battery of the flight controller; link_ok while open, linked and
+        fresh (frozen at the last values while the link is cut)."""
+        w = self.world
+        if not w.autopilot_link_up and self._status is not None:
+            return dataclasses.replace(self._status, link_ok=False)
+        fc = w.flight_controller
+        texts = w.status_texts
+        self._status = AutopilotStatus(
+            stamp_s=w.t_s, armed=fc.armed, mode=fc.mode.flight_mode, battery_v=w.battery_v,
+            link_ok=w.autopilot_link_up and self._age_s() < self.link_timeout_s,
             status_text=texts[-1][2] if texts else "",
         )
+        return self._status
 
     def health(self) -> DeviceHealth:
         age = self._age_s()
         fc = self.world.flight_controller
         samples = self.world.pose_measurement.seq - self._seq0 + 1 if self._is_open else 0
         return DeviceHealth(
-            connected=age < self.link_timeout_s, last_sample_age_s=age, samples=samples,
+            connected=self.world.autopilot_link_up and age < self.link_timeout_s,
+            last_sample_age_s=age, samples=samples,
             error_counts=self._errors.snapshot(),
             detail=f"mode={fc.mode.name} armed={fc.armed}"
             + (f" last_error={self._errors.last_error}" if self._errors.last_error else ""),
@@ -121,6 +136,9 @@ class SimAutopilot(AsyncDevice):
         """Attitude [rad] + thrust [N] to the inner attitude loop; non-finite ones are
         dropped and counted (``invalid_setpoint``)."""
         self._require_open()
+        if not self.world.autopilot_link_up:
+            self._errors.count("link_down", "setpoint lost: link down")
+            return
         if not (_finite((setpoint.thrust_n, *setpoint.attitude_rad, *setpoint.body_rate_rad_s))):
             self._errors.count("invalid_setpoint", f"non-finite {setpoint!r}")
             return
@@ -132,6 +150,9 @@ class SimAutopilot(AsyncDevice):
     def send_thrust_torque(self, setpoint: ThrustTorqueSetpoint) -> None:
         """u1 [N], u2..u4 [N m] straight to the plant (``thrust_torque`` mode)."""
         self._require_open()
+        if not self.world.autopilot_link_up:
+            self._errors.count("link_down", "setpoint lost: link down")
+            return
         if not _finite((setpoint.thrust_n, *setpoint.torque_nm)):
             self._errors.count("invalid_setpoint", f"non-finite {setpoint!r}")
             return
@@ -144,6 +165,12 @@ class SimAutopilot(AsyncDevice):
 
     # ---- commands -------------------------------------------------------------------
 
+    def _linked(self, command: str) -> None:
+        self._require_open()
+        if not self.world.autopilot_link_up:
+            self._errors.count("timeout", f"{command}: link down")
+            raise CommandTimeoutError(f"{command}: no answer (autopilot link down)")
+
     def _check(self, command: str, outcome: tuple[CommandResult, str]) -> None:
         result, text = outcome
         if result is not CommandResult.ACCEPTED:
@@ -151,24 +178,24 @@ class SimAutopilot(AsyncDevice):
             raise CommandRejectedError(command, f"{result.name}: {text}")
 
     async def arm(self) -> None:
-        self._require_open()
+        self._linked("arm")
         self._check("arm", self.world.flight_controller.arm())
 
     async def disarm(self, force: bool = False) -> None:
-        self._require_open()
+        self._linked("disarm")
         self._check("disarm", self.world.flight_controller.disarm(force=force))
 
     async def set_mode(self, mode: FlightMode) -> None:
-        self._require_open()
+        self._linked(f"set_mode {mode.name}")
         self._check(f"set_mode {mode.name}", self.world.flight_controller.set_mode(mode))
 
     async def takeoff(self, altitude_m: float) -> None:
         """Climb ``altitude_m`` [m] above home (PX4 semantics: TAKEOFF mode, then HOLD)."""
-        self._require_open()
+        self._linked("takeoff")
         self._check("takeoff", self.world.flight_controller.takeoff(altitude_m))
 
     async def land(self) -> None:
-        self._require_open()
+        self._linked("land")
         self._check("land", self.world.flight_controller.land())
 
 
@@ -184,8 +211,14 @@ class SimJointActuators(AsyncDevice):
     """
 
     def __init__(self, world: SimWorld, *, reply_timeout_s: float = 0.05,
-                 link_timeout_s: float = 0.1, max_temperature_c: float = 80.0) -> None:
+                 link_timeout_s: float = 0.1, max_temperature_c: float = 80.0,
+                 command_delay_ticks: int = 0) -> None:
+        """``command_delay_ticks`` (0 or 1): a command reaches the plant with the next one,
+        as on an MIT servo bus at the loop rate (the servo answers a command with the state
+        it had when the command arrived, and the next exchange is one period later)."""
         self.world = world
+        self.command_delay_ticks = int(command_delay_ticks)
+        self._delayed: tuple[float, ...] | None = None
         self.joint_count = world.joint_count
         self.reply_timeout_s = float(reply_timeout_s)
         self.link_timeout_s = float(link_timeout_s)
@@ -241,6 +274,8 @@ class SimJointActuators(AsyncDevice):
             if late and not self._timed_out[i]:
                 self._errors.count("timeout", f"joint {i}: no reply")
             self._timed_out[i] = late
+        if self.command_delay_ticks:
+            torques, self._delayed = (self._delayed or (0.0,) * self.joint_count), tuple(torques)
         self.world.command_joint_torques(torques)
 
     def latest(self) -> JointSample | None:
@@ -266,6 +301,12 @@ class SimJointActuators(AsyncDevice):
             if hot and not self._hot[i]:
                 self._errors.count("over_temperature", f"joint {i}: {temps[i]:.0f} °C")
             self._hot[i] = hot
+
+    def reply_age_s(self, joint_index: int) -> float:
+        """Age [s, world clock] of one joint's newest reading (inf while closed)."""
+        if not self._is_open:
+            return math.inf
+        return self.world.t_s - self.world.joint_measurement.stamp_s[joint_index]
 
     def health(self) -> DeviceHealth:
         """connected = open and every joint read within ``link_timeout_s`` (world clock);

@@ -591,3 +591,25 @@ def test_emulators_work_synchronously_without_threads() -> None:
         host.shutdown()
         force.stop()
         servos.stop()
+
+
+def test_a_polled_link_delivers_frames_when_polled_and_only_then() -> None:
+    async def main() -> None:
+        channel = f"polled-{uuid.uuid4().hex}"
+        link = CanLink(CanBusConfig("virtual", channel, polled=True), "test")
+        got: list[int] = []
+        link.subscribe(lambda msg: got.append(msg.arbitration_id))
+        await link.open()
+        peer = can.Bus(interface="virtual", channel=channel)
+        try:
+            for fid in (0x101, 0x102):
+                peer.send(can.Message(arbitration_id=fid, data=b"\x00", is_extended_id=False))
+            await asyncio.sleep(0.05)  # a Notifier thread would have delivered them by now
+            assert got == []
+            assert link.poll() == 2 and got == [0x101, 0x102]
+            assert link.poll() == 0
+        finally:
+            peer.shutdown()
+            await link.close()
+
+    asyncio.run(main())

@@ -172,6 +172,9 @@ def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVari
         contact_wall_bandwidth_hz=est.contact_wall_bandwidth_hz if est.enabled else 0.0,
         wall_stiffness_n_m=profile.arm.impedance.target_stiffness_n_m,
         contact_wall_min_force_n=est.contact_wall_min_force_n,
+        autopilot_attitude_wn_rad_s=est.autopilot_attitude_wn_rad_s if est.enabled else None,
+        autopilot_attitude_zeta=est.autopilot_attitude_zeta,
+        joint_command_delay_ticks=est.joint_command_delay_ticks if est.enabled else 0,
     )
 
 

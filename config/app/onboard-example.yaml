@@ -1,6 +1,7 @@
 # The app on the aircraft: Pixhawk over mavlink-router, servos and force sensor on can0.
 # Copy to /etc/companion/profile.yaml and adjust the CAN ids and servo directions.
-include: [/opt/companion/config/vehicle.yaml, /opt/companion/config/gains.yaml, /opt/companion/config/plant.yaml]
+include: [/opt/companion/config/vehicle.yaml, /opt/companion/config/gains.yaml, /opt/companion/config/plant.yaml,
+          /opt/companion/config/realistic.yaml]
 app:
   mission: /etc/companion/mission.yaml
   controller: rbfnn
@@ -20,3 +21,9 @@ devices:
 platform:
   output_mode: attitude       # PX4 >= 1.14 and ArduPilot take attitude + thrust, not torques
   rate_hz: 250.0
+# Latency compensation and the gentler translation gains of realistic.yaml (validated in
+# simulation in this mode: tests/test_app_attitude_mode.py). Set the autopilot's attitude
+# loop to your PX4 tuning (estimation.autopilot_attitude_wn_rad_s) and keep the servos'
+# one-period command delay of the MIT protocol at 1 kHz.
+estimation:
+  joint_command_delay_ticks: 1

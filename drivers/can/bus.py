@@ -34,11 +34,19 @@ FrameCallback = Callable[[can.Message], None]
 class CanBusConfig:
     """One CAN bus: python-can ``interface`` name, ``channel`` (``can0``, a virtual
     channel name, ...) and nominal ``bitrate`` in bit/s (ignored by ``virtual``; set with
-    ``ip link`` for ``socketcan``)."""
+    ``ip link`` for ``socketcan``).
+
+    ``polled``: no Notifier; received frames are dispatched when a driver reads
+    (:meth:`CanLink.poll`). For buses without a file descriptor (python-can's ``virtual``),
+    whose Notifier is a thread that delivers a frame whenever it next gets the GIL: on a
+    loaded desk computer that is milliseconds, and the 1 kHz arm loop goes unstable on
+    stale joint replies. ``socketcan`` has a descriptor, and its Notifier reads on the
+    loop itself (``loop.add_reader``) as frames arrive."""
 
     interface: str
     channel: str
     bitrate: int = 1_000_000
+    polled: bool = False
 
     def validate(self, field_prefix: str) -> None:
         """Raise DriverConfigError naming ``field_prefix.<field>`` for an unusable value."""
@@ -153,10 +161,30 @@ class CanLink:
         except DriverConfigError:
             self._users -= 1
             raise
+        if self.config.polled:
+            return
         listener = _CallbackListener(self._dispatch, self._on_error)
         self._notifier = can.Notifier(
             self._bus, [listener], timeout=0.05, loop=asyncio.get_running_loop()
         )
+
+    def poll(self) -> int:
+        """Polled links: dispatch every frame waiting on the bus now; returns how many.
+        A no-op (0) for a link with a Notifier."""
+        bus = self._bus
+        if bus is None or self._notifier is not None:
+            return 0
+        n = 0
+        while True:
+            try:
+                msg = bus.recv(timeout=0.0)
+            except can.CanError as exc:
+                self._on_error(exc)
+                return n
+            if msg is None:
+                return n
+            self._dispatch(msg)
+            n += 1
 
     async def close(self) -> None:
         """Drop one user; stop the Notifier and shut the bus down after the last one."""

@@ -238,6 +238,7 @@ class CanForceSensor(AsyncDevice):
                         f"in {timeout:.2f} s"
                     )
                 await asyncio.sleep(0.001)
+                self._link.poll()  # a polled link delivers the readings here
         finally:
             self._collectors.remove(collector)
         n = float(samples)
@@ -251,6 +252,7 @@ class CanForceSensor(AsyncDevice):
 
     def latest(self) -> ForceSample | None:
         """Newest tared reading (None before the first). Never blocks."""
+        self._link.poll()  # polled links deliver the frames now
         raw = self._raw
         if raw is None:
             return None

@@ -187,6 +187,7 @@ class CanJointActuators(AsyncDevice):
                     self._errors.count("send", f"{what} to joint {i}")
             deadline = t0 + self._enable_timeout_s
             while True:
+                self._link.poll()  # a polled link delivers the replies here
                 missing = [i for i in missing if self._stamp[i] < t0]
                 if not missing or self._clock() >= deadline:
                     break
@@ -312,6 +313,7 @@ class CanJointActuators(AsyncDevice):
         ``stamp_s`` is the time of the newest reply in the set; ``seq`` counts the distinct
         samples handed out (it grows only when a new reply arrived). Never blocks.
         """
+        self._link.poll()  # polled links deliver the replies now
         if self._answered < self.joint_count:
             return None
         if self._dirty or self._sample is None:

@@ -140,7 +140,7 @@ class MavlinkConfig:
     signing_link_id: int = 0
     command_timeout_s: float = 0.5
     command_retries: int = 3
-    mode_confirm_timeout_s: float = 1.6
+    mode_confirm_timeout_s: float = 2.5  # HEARTBEAT is 1 Hz: one period, one lost, and latency
     message_rates_hz: Mapping[str, float] = field(default_factory=lambda: _DEFAULT_RATES, hash=False)
     ardupilot_guided_nogps: bool = False
     mocap_message: str = "auto"

@@ -1,0 +1,34 @@
+"""The onboard configuration on the desk: the platform in ``attitude`` output mode (what a
+PX4 or ArduPilot autopilot takes over MAVLink, its own attitude loop in between) with the
+realistic sensor model, flown in-process through the paper mission."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from companion.app import AppOptions, run_app
+from companion.app_profile import load_app_profile
+from companion.mission import load_mission
+
+ATTITUDE_MODE = ["platform.output_mode=attitude", "platform.rate_hz=250"]
+
+
+def _fly(tmp_path: Path, overrides: list[str]) -> dict:
+    profile = load_app_profile(None, ATTITUDE_MODE + overrides)
+    options = AppOptions(speed=float("inf"), out_dir=tmp_path, status=False)
+    return run_app(profile, load_mission("paper"), options)
+
+
+def test_attitude_mode_holds_the_force_with_realistic_sensors(tmp_path: Path) -> None:
+    summary = _fly(tmp_path, [])
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    assert summary["force_error_rms_n"] <= 0.05
+    assert summary["force_peak_n"] <= 5.5
+
+
+def test_without_the_autopilot_model_the_attitude_latency_breaks_the_contact(tmp_path: Path) -> None:
+    """The 2 ms attitude latency, held as a constant rate instead of predicted through the
+    autopilot's attitude loop, is enough to lose the contact: the model is what makes it work."""
+    summary = _fly(tmp_path, ["estimation.autopilot_attitude_wn_rad_s=null"])
+    assert summary["mission_complete"] is False
+    assert "contact" in summary["aborted_reason"] or summary["force_error_rms_n"] is None
