@@ -27,8 +27,9 @@ disturbance argument is a physical external joint torque that adds to the applie
 (the paper's ``-T_d``). The contact torque is ``-T_c = J^T F`` with F the wall force on the
 tool. Joint damping ``-d_i q_dot_i`` acts at each joint.
 
-The plant integrates with RK4 on plain floats (inputs held over the step); the contact
-force is evaluated inside every derivative evaluation.
+The plant integrates with RK4 on plain floats (inputs held over the step; the scheme of
+``rk4_step_floats`` written out for the six states); the contact force is evaluated inside
+every derivative evaluation.
 """
 
 from __future__ import annotations
@@ -40,7 +41,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.sim.contact import WallContact
-from companion.sim.integrators import rk4_step_floats
 
 __all__ = [
     "ArmParams",
@@ -268,8 +268,18 @@ class ArmPlant:
         self._update_contact()
 
     def ee_pose(self) -> tuple[float, float, float]:
-        """End-effector (x [m], z [m], tool angle [rad]) in the base frame."""
-        return forward_kinematics(self.params, self._x[0:3])
+        """End-effector (x [m], z [m], tool angle [rad]) in the base frame.
+
+        :func:`forward_kinematics` of the current joint angles, with the link lengths
+        already converted (it runs once per recorded sample).
+        """
+        l1, l2, l3 = self._lengths
+        t1 = self._x[0]
+        t2 = t1 + self._x[1]
+        t3 = t2 + self._x[2]
+        x = l1 * math.sin(t1) + l2 * math.sin(t2) + l3 * math.sin(t3)
+        z = -(l1 * math.cos(t1) + l2 * math.cos(t2) + l3 * math.cos(t3))
+        return x, z, t3
 
     def ee_position(self) -> tuple[float, float]:
         """End-effector position (x, z) [m] in the base frame."""
@@ -332,7 +342,13 @@ class ArmPlant:
 
     def _deriv(self, _t: float, x: Sequence[float]) -> list[float]:
         """State derivative (qd, qdd) for the held joint torques."""
-        q1, q2, q3, qd1, qd2, qd3 = x
+        qdd1, qdd2, qdd3 = self._joint_accelerations(x[0], x[1], x[2], x[3], x[4], x[5])
+        return [x[3], x[4], x[5], qdd1, qdd2, qdd3]
+
+    def _joint_accelerations(
+        self, q1: float, q2: float, q3: float, qd1: float, qd2: float, qd3: float,
+    ) -> tuple[float, float, float]:
+        """Joint accelerations q_dd [rad/s^2] of Eq. 5 for the held joint torques."""
         l1, l2, l3 = self._lengths
         mu00, mu11, mu22, mu01, mu02, mu12 = self._mu
         gg1, gg2, gg3 = self._gamma_g
@@ -363,16 +379,18 @@ class ArmPlant:
         r1 -= mu01 * s12 * w2s + mu02 * s13 * w3s + gg1 * s1
         r2 -= -mu01 * s12 * w1s + mu12 * s23 * w3s + gg2 * s2
         r3 -= -mu02 * s13 * w1s - mu12 * s23 * w2s + gg3 * s3
-        # Wall contact at the tool, mapped with J_abs^T.
-        if self._wall_coeffs is not None:
+        # Wall contact at the tool, mapped with J_abs^T; only a tool past the wall is pushed.
+        wall = self._wall_coeffs
+        if wall is not None:
             px = l1 * s1 + l2 * s2 + l3 * s3
-            vx = l1 * c1 * w1 + l2 * c2 * w2 + l3 * c3 * w3
-            vz = l1 * s1 * w1 + l2 * s2 * w2 + l3 * s3 * w3
-            fx, fz = self._wall_force(px, 0.0, vx, vz)
-            if fx != 0.0 or fz != 0.0:
-                r1 += l1 * (fx * c1 + fz * s1)
-                r2 += l2 * (fx * c2 + fz * s2)
-                r3 += l3 * (fx * c3 + fz * s3)
+            if px > wall[0]:
+                vx = l1 * c1 * w1 + l2 * c2 * w2 + l3 * c3 * w3
+                vz = l1 * s1 * w1 + l2 * s2 * w2 + l3 * s3 * w3
+                fx, fz = self._wall_force(px, 0.0, vx, vz)
+                if fx != 0.0 or fz != 0.0:
+                    r1 += l1 * (fx * c1 + fz * s1)
+                    r2 += l2 * (fx * c2 + fz * s2)
+                    r3 += l3 * (fx * c3 + fz * s3)
         # Solve the symmetric 3x3 system M_abs theta_dd = r by cofactors.
         a, b, c = mu00, mu01 * c12, mu02 * c13
         d, e, f = mu11, mu12 * c23, mu22
@@ -386,7 +404,38 @@ class ArmPlant:
         a1 = (k00 * r1 + k01 * r2 + k02 * r3) * inv_det
         a2 = (k01 * r1 + k11 * r2 + k12 * r3) * inv_det
         a3 = (k02 * r1 + k12 * r2 + k22 * r3) * inv_det
-        return [qd1, qd2, qd3, a1, a2 - a1, a3 - a2]
+        return a1, a2 - a1, a3 - a2
+
+    def _rk4(self, dt: float) -> list[float]:
+        """One classical RK4 step of ``dt`` [s] from the current state, torques held.
+
+        The scheme (and the rounding) of :func:`~companion.sim.integrators.rk4_step_floats`
+        written out for the six states ``(q, qd)``: the first half of every stage
+        derivative is the stage's velocity, so only the accelerations are evaluated.
+        """
+        half = 0.5 * dt
+        accel = self._joint_accelerations
+        q1, q2, q3, w1, w2, w3 = self._x
+        # k1 = (w, a)
+        a1, a2, a3 = accel(q1, q2, q3, w1, w2, w3)
+        # k2 = (u, b) at x + dt/2 k1
+        u1, u2, u3 = w1 + half * a1, w2 + half * a2, w3 + half * a3
+        b1, b2, b3 = accel(q1 + half * w1, q2 + half * w2, q3 + half * w3, u1, u2, u3)
+        # k3 = (v, c) at x + dt/2 k2
+        v1, v2, v3 = w1 + half * b1, w2 + half * b2, w3 + half * b3
+        c1, c2, c3 = accel(q1 + half * u1, q2 + half * u2, q3 + half * u3, v1, v2, v3)
+        # k4 = (y, d) at x + dt k3
+        y1, y2, y3 = w1 + dt * c1, w2 + dt * c2, w3 + dt * c3
+        d1, d2, d3 = accel(q1 + dt * v1, q2 + dt * v2, q3 + dt * v3, y1, y2, y3)
+        sixth = dt / 6.0
+        return [
+            q1 + sixth * (w1 + 2.0 * (u1 + v1) + y1),
+            q2 + sixth * (w2 + 2.0 * (u2 + v2) + y2),
+            q3 + sixth * (w3 + 2.0 * (u3 + v3) + y3),
+            w1 + sixth * (a1 + 2.0 * (b1 + c1) + d1),
+            w2 + sixth * (a2 + 2.0 * (b2 + c2) + d2),
+            w3 + sixth * (a3 + 2.0 * (b3 + c3) + d3),
+        ]
 
     def _update_contact(self) -> None:
         px, pz, vx, vz = self._tool_state(self._x)
@@ -409,7 +458,7 @@ class ArmPlant:
             float(joint_torque_nm[1]) + float(disturbance_torque_nm[1]),
             float(joint_torque_nm[2]) + float(disturbance_torque_nm[2]),
         )
-        self._x = rk4_step_floats(self._deriv, self.t_s, self._x, dt_s)
+        self._x = self._rk4(dt_s)
         self.t_s += dt_s
         self._update_contact()
 

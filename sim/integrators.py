@@ -7,7 +7,8 @@ Runge-Kutta method are provided:
 * :func:`rk4_step` for ``numpy`` state vectors (any dimension), and
 * :func:`rk4_step_floats` for short states kept as Python float sequences, which is several
   times faster than ``numpy`` for the 6- to 13-element states of the arm and the quadrotor
-  (small-array ``numpy`` calls cost about a microsecond each).
+  (small-array ``numpy`` calls cost about a microsecond each). The arm plant writes the
+  same scheme out for its six states (``ArmPlant._rk4``, checked against this one).
 """
 
 from __future__ import annotations

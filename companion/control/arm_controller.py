@@ -55,7 +55,7 @@ from companion.control.rbf_network import (
     diagonal_centres,
     random_centres,
 )
-from companion.control.sliding_mode import ReachingGains, SurfaceGains, axis_terms
+from companion.control.sliding_mode import AxisLaw, ReachingGains, SurfaceGains
 from companion.control.variants import ControllerVariant
 
 ArmVariant = ControllerVariant
@@ -137,6 +137,12 @@ class ArmCommand:
     saturated: bool = False
 
 
+def _axis_laws(surfaces: Sequence[SurfaceGains], reachings: Sequence[ReachingGains]
+               ) -> tuple[AxisLaw, AxisLaw, AxisLaw]:
+    x, z, phi = (AxisLaw(g, r) for g, r in zip(surfaces, reachings, strict=True))
+    return x, z, phi
+
+
 @dataclass(slots=True)
 class _Networks:
     residual: RBFNetwork | None = None
@@ -159,6 +165,8 @@ class ArmController:
         self.kinematics = PlanarArmKinematics(model.params.link_lengths_m)
         self.gains = gains
         self.variant = variant
+        self._joint_laws = _axis_laws(gains.joint_surface, gains.joint_reaching)
+        self._task_laws = _axis_laws(gains.task_surface, gains.task_reaching)
         self._nets = _Networks()
         if variant is ArmVariant.RBFNN:
             cfg = residual or ResidualNetworkConfig()
@@ -188,59 +196,54 @@ class ArmController:
         q, qd = meas.q, meas.qd
         task = ref.space is ArmSpace.TASK
         if task:
-            jac, jac_dot = self.kinematics.jacobian_and_rate(q, qd)
-            pos = self.kinematics.forward(q)
-            vel = mat_vec(jac, qd)
-            surf, reach = self.gains.task_surface, self.gains.task_reaching
+            pos, vel, jac, jac_dot = self.kinematics.task_state(q, qd)
+            laws = self._task_laws
         else:
             pos, vel = q, qd
-            surf, reach = self.gains.joint_surface, self.gains.joint_reaching
+            laws = self._joint_laws
 
         rp, rv, ra = ref.position, ref.velocity, ref.acceleration
         e = (pos[0] - rp[0], pos[1] - rp[1], pos[2] - rp[2])
         ed = (vel[0] - rv[0], vel[1] - rv[1], vel[2] - rv[2])
-        s0, v0, a0, k0 = axis_terms(e[0], ed[0], rv[0], ra[0], surf[0], reach[0])
-        s1, v1, a1, k1 = axis_terms(e[1], ed[1], rv[1], ra[1], surf[1], reach[1])
-        s2, v2, a2, k2 = axis_terms(e[2], ed[2], rv[2], ra[2], surf[2], reach[2])
+        s0, v0, a0, k0 = laws[0].terms(e[0], ed[0], rv[0], ra[0])
+        s1, v1, a1, k1 = laws[1].terms(e[1], ed[1], rv[1], ra[1])
+        s2, v2, a2, k2 = laws[2].terms(e[2], ed[2], rv[2], ra[2])
         s = (s0, s1, s2)
-        v_r = (v0, v1, v2)  # eta_r_dot (or q_r_dot)
-        a_r = (a0, a1, a2)  # eta_r_ddot
-        k_s = (k0, k1, k2)
+        # v = eta_r_dot (or q_r_dot), a = eta_r_ddot, k = K(s)
 
-        variant = self.variant
         net_tau: Triple = (0.0, 0.0, 0.0)
-        if variant is ArmVariant.RBFNN_PAPER:
-            tau = self._paper_law(dt, task, e, ed, ref, s, k_s, jac if task else None)
+        if self.variant is ArmVariant.RBFNN_PAPER:
+            tau = self._paper_law(dt, task, e, ed, ref, s, (k0, k1, k2), jac if task else None)
         else:
             if task:
                 jac_inv = inverse3(jac)
-                qd_r = mat_vec(jac_inv, v_r)
+                qd_r = mat_vec(jac_inv, (v0, v1, v2))
                 jd_qdr = mat_vec(jac_dot, qd_r)
-                qdd_r = mat_vec(jac_inv, (a_r[0] - jd_qdr[0], a_r[1] - jd_qdr[1], a_r[2] - jd_qdr[2]))
-                force_term = mat_t_vec(jac, (meas.contact_force_n - k_s[0], -k_s[1], -k_s[2]))
+                qdd_r = mat_vec(jac_inv, (a0 - jd_qdr[0], a1 - jd_qdr[1], a2 - jd_qdr[2]))
+                force_term = mat_t_vec(jac, (meas.contact_force_n - k0, -k1, -k2))
                 s_joint = mat_vec(jac_inv, s)
             else:
-                qd_r, qdd_r = v_r, a_r
+                qd_r, qdd_r = (v0, v1, v2), (a0, a1, a2)
                 force_term = (-k0, -k1, -k2)
                 s_joint = s
             model_tau = self.model.inverse_dynamics(q, qd, qd_r, qdd_r, meas.gravity_xz)
-            tau_l = [model_tau[i] + force_term[i] for i in range(3)]
+            t0 = model_tau[0] + force_term[0]
+            t1 = model_tau[1] + force_term[1]
+            t2 = model_tau[2] + force_term[2]
             net = self._nets.residual
             if net is not None:
-                h = net.activations(q)
-                out = net.output(h)
-                net_tau = (out[0], out[1], out[2])
-                tau_l = [tau_l[i] + net_tau[i] for i in range(3)]
                 # in contact the impedance loop owns the force: learning there would fight it
-                if abs(meas.contact_force_n) <= self._freeze_force_n:
-                    net.adapt(h, s_joint, dt)
-            tau = (tau_l[0], tau_l[1], tau_l[2])
+                learn = abs(meas.contact_force_n) <= self._freeze_force_n
+                n0, n1, n2 = net.output_and_adapt(q, s_joint, dt, learn)
+                net_tau = (n0, n1, n2)
+                t0, t1, t2 = t0 + n0, t1 + n1, t2 + n2
+            tau = (t0, t1, t2)
 
-        lim = self.gains.torque_limit_nm
+        l0, l1, l2 = self.gains.torque_limit_nm
         t0, t1, t2 = tau
-        c0 = -lim[0] if t0 < -lim[0] else (lim[0] if t0 > lim[0] else t0)
-        c1 = -lim[1] if t1 < -lim[1] else (lim[1] if t1 > lim[1] else t1)
-        c2 = -lim[2] if t2 < -lim[2] else (lim[2] if t2 > lim[2] else t2)
+        c0 = -l0 if t0 < -l0 else (l0 if t0 > l0 else t0)
+        c1 = -l1 if t1 < -l1 else (l1 if t1 > l1 else t1)
+        c2 = -l2 if t2 < -l2 else (l2 if t2 > l2 else t2)
         saturated = c0 != t0 or c1 != t1 or c2 != t2
         if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(c2)):
             raise FloatingPointError(f"arm controller produced a non-finite torque {(c0, c1, c2)}")
@@ -259,11 +262,9 @@ class ArmController:
         """``F = W^T h(X) - K(s)`` with ``X = (vartheta, vartheta_dot, eta_d, ...)`` (Eqs. 46, 49, 54)."""
         net = self._nets.paper_task if task else self._nets.paper_joint
         assert net is not None
-        x = (*(-v for v in e), *(-v for v in ed), *ref.position, *ref.velocity, *ref.acceleration)
-        h = net.activations(x)
-        out = net.output(h)
+        x = (-e[0], -e[1], -e[2], -ed[0], -ed[1], -ed[2], *ref.position, *ref.velocity, *ref.acceleration)
+        out = net.output_and_adapt(x, s, dt)  # W_hat_dot = Gamma h r^T with r = -s
         force = (out[0] - k_s[0], out[1] - k_s[1], out[2] - k_s[2])
-        net.adapt(h, s, dt)  # W_hat_dot = Gamma h r^T with r = -s
         if task:
             assert jac is not None
             return mat_t_vec(jac, force)

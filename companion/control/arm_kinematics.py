@@ -45,12 +45,13 @@ class PlanarArmKinematics:
 
     def forward(self, q: Sequence[float]) -> tuple[float, float, float]:
         """``eta = Map(q)`` (Eq. 6): ``(x [m], z [m], phi [rad])``."""
-        th = absolute_angles(q)
-        x = z = 0.0
-        for length, t in zip(self.lengths, th, strict=True):
-            x += length * math.sin(t)
-            z -= length * math.cos(t)
-        return x, z, th[-1]
+        l0, l1, l2 = self.lengths3
+        t0 = 0.0 + q[0]  # absolute angles, summed as absolute_angles does
+        t1 = t0 + q[1]
+        t2 = t1 + q[2]
+        x = 0.0 + l0 * math.sin(t0) + l1 * math.sin(t1) + l2 * math.sin(t2)
+        z = 0.0 - l0 * math.cos(t0) - l1 * math.cos(t1) - l2 * math.cos(t2)
+        return x, z, t2
 
     def jacobian(self, q: Sequence[float]) -> Mat:
         """``J(q)`` with ``eta_dot = J q_dot`` (Eq. 7); rows x, z, phi."""
@@ -67,20 +68,38 @@ class PlanarArmKinematics:
 
     def jacobian_and_rate(self, q: Sequence[float], qd: Sequence[float]) -> tuple[Mat, Mat]:
         """``J(q)`` and ``J_dot(q, q_dot)`` (for Eq. 8, ``eta_ddot = J q_ddot + J_dot q_dot``)."""
-        th = absolute_angles(q)
-        thd = absolute_angles(qd)
-        lc = [length * math.cos(t) for length, t in zip(self.lengths, th, strict=True)]
-        ls = [length * math.sin(t) for length, t in zip(self.lengths, th, strict=True)]
-        # d/dt (l cos th) = -l sin th th_dot, d/dt (l sin th) = l cos th th_dot
-        dc = [-s * w for s, w in zip(ls, thd, strict=True)]
-        ds = [c * w for c, w in zip(lc, thd, strict=True)]
-        j = ((lc[0] + lc[1] + lc[2], lc[1] + lc[2], lc[2]),
-             (ls[0] + ls[1] + ls[2], ls[1] + ls[2], ls[2]),
-             (1.0, 1.0, 1.0))
-        jd = ((dc[0] + dc[1] + dc[2], dc[1] + dc[2], dc[2]),
-              (ds[0] + ds[1] + ds[2], ds[1] + ds[2], ds[2]),
-              (0.0, 0.0, 0.0))
+        _, _, j, jd = self.task_state(q, qd)
         return j, jd
+
+    def task_state(
+        self, q: Sequence[float], qd: Sequence[float],
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float], Mat, Mat]:
+        """``eta`` (Eq. 6), ``eta_dot = J q_dot`` (Eq. 7), ``J`` and ``J_dot`` (Eq. 8) in one go.
+
+        One set of sines and cosines for all four (the arm's 1 kHz task-space step); the
+        values are those of :meth:`forward`, ``mat_vec(J, q_dot)`` and
+        :meth:`jacobian_and_rate`.
+        """
+        l0, l1, l2 = self.lengths3
+        t0 = 0.0 + q[0]
+        t1 = t0 + q[1]
+        t2 = t1 + q[2]
+        w0 = 0.0 + qd[0]
+        w1 = w0 + qd[1]
+        w2 = w1 + qd[2]
+        lc0, lc1, lc2 = l0 * math.cos(t0), l1 * math.cos(t1), l2 * math.cos(t2)
+        ls0, ls1, ls2 = l0 * math.sin(t0), l1 * math.sin(t1), l2 * math.sin(t2)
+        # d/dt (l cos th) = -l sin th th_dot, d/dt (l sin th) = l cos th th_dot
+        dc0, dc1, dc2 = -ls0 * w0, -ls1 * w1, -ls2 * w2
+        ds0, ds1, ds2 = lc0 * w0, lc1 * w1, lc2 * w2
+        jx = (lc0 + lc1 + lc2, lc1 + lc2, lc2)
+        jz = (ls0 + ls1 + ls2, ls1 + ls2, ls2)
+        j = (jx, jz, (1.0, 1.0, 1.0))
+        jd = ((dc0 + dc1 + dc2, dc1 + dc2, dc2), (ds0 + ds1 + ds2, ds1 + ds2, ds2), (0.0, 0.0, 0.0))
+        pose = (0.0 + ls0 + ls1 + ls2, 0.0 - lc0 - lc1 - lc2, t2)
+        v0, v1, v2 = qd[0], qd[1], qd[2]
+        rate = (jx[0] * v0 + jx[1] * v1 + jx[2] * v2, jz[0] * v0 + jz[1] * v1 + jz[2] * v2, v0 + v1 + v2)
+        return pose, rate, j, jd
 
     def inverse(self, x: float, z: float, phi: float, elbow: float = 1.0) -> tuple[float, float, float]:
         """Joint angles reaching ``(x, z, phi)``; ``elbow = +1`` picks ``q2 > 0``.

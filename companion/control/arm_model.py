@@ -57,6 +57,11 @@ class ArmModel:
         self.nu = [sum(mb * c[k] for mb, c in bodies) for k in range(n)]
         self.inertia = [m[i] * lengths[i] ** 2 / 12.0 for i in range(n)]
         self.n = n
+        if n == 3:  # the constants of _inverse_dynamics3, gathered once
+            mu, inertia, nu = self.mu, self.inertia, self.nu
+            self._diag3 = (inertia[0] + mu[0][0], inertia[1] + mu[1][1], inertia[2] + mu[2][2])
+            self._mu3 = (mu[0][1], mu[0][2], mu[1][2])
+            self._nu3 = (nu[0], nu[1], nu[2])
 
     def inverse_dynamics(
         self,
@@ -113,15 +118,15 @@ class ArmModel:
         c01, s01 = math.cos(t0 - t1), math.sin(t0 - t1)
         c02, s02 = math.cos(t0 - t2), math.sin(t0 - t2)
         c12, s12 = math.cos(t1 - t2), math.sin(t1 - t2)
-        (m00, m01, m02), (_, m11, m12), (_, _, m22) = self.mu
-        i0, i1, i2 = self.inertia
-        n0, n1, n2 = self.nu
+        d0, d1, d2 = self._diag3  # I_k + mu_kk
+        m01, m02, m12 = self._mu3
+        n0, n1, n2 = self._nu3
         v0, v1, v2 = w0 * r0, w1 * r1, w2 * r2  # theta_dot_l * theta_r_dot_l
-        f0 = (i0 + m00) * a0 - n0 * (gx * math.cos(t0) + gz * math.sin(t0)) \
+        f0 = d0 * a0 - n0 * (gx * math.cos(t0) + gz * math.sin(t0)) \
             + m01 * (c01 * a1 + s01 * v1) + m02 * (c02 * a2 + s02 * v2)
-        f1 = (i1 + m11) * a1 - n1 * (gx * math.cos(t1) + gz * math.sin(t1)) \
+        f1 = d1 * a1 - n1 * (gx * math.cos(t1) + gz * math.sin(t1)) \
             + m01 * (c01 * a0 - s01 * v0) + m12 * (c12 * a2 + s12 * v2)
-        f2 = (i2 + m22) * a2 - n2 * (gx * math.cos(t2) + gz * math.sin(t2)) \
+        f2 = d2 * a2 - n2 * (gx * math.cos(t2) + gz * math.sin(t2)) \
             + m02 * (c02 * a0 - s02 * v0) + m12 * (c12 * a1 - s12 * v1)
         return f0 + f1 + f2, f1 + f2, f2
 

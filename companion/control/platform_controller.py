@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.rbf_network import AdaptationGains, RBFBank, diagonal_centres
-from companion.control.sliding_mode import ReachingGains, SurfaceGains, axis_terms
+from companion.control.sliding_mode import AxisLaw, ReachingGains, SurfaceGains
 from companion.control.variants import ControllerVariant
 
 Triple = tuple[float, float, float]
@@ -85,8 +85,12 @@ def arm_reaction_pitch_torque_nm(
 
 def add_torque_feedforward(torque_nm: Triple, feedforward_nm: Triple, limit_nm: Triple) -> Triple:
     """``torque + feedforward`` clipped to the actuator limits [N m] (per axis)."""
-    out = [max(-limit_nm[i], min(limit_nm[i], torque_nm[i] + feedforward_nm[i])) for i in range(3)]
-    return (out[0], out[1], out[2])
+    l0, l1, l2 = limit_nm
+    return (
+        max(-l0, min(l0, torque_nm[0] + feedforward_nm[0])),
+        max(-l1, min(l1, torque_nm[1] + feedforward_nm[1])),
+        max(-l2, min(l2, torque_nm[2] + feedforward_nm[2])),
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -189,8 +193,10 @@ class PlatformController:
         self.gains = gains
         self.variant = variant
         self.mode = mode
-        self._pos_axes = (gains.x, gains.y, gains.z)
-        self._att_axes = (gains.roll, gains.pitch, gains.yaw)
+        self._pos_laws = _axis_laws((gains.x, gains.y, gains.z))
+        self._att_laws = _axis_laws((gains.roll, gains.pitch, gains.yaw))
+        contact_x = gains.contact_x
+        self._contact_x_law = None if contact_x is None else AxisLaw(contact_x.surface, contact_x.reaching)
         self._pos_bank: RBFBank | None = None
         self._att_bank: RBFBank | None = None
         if variant is not ControllerVariant.NGFTSMC:
@@ -223,59 +229,57 @@ class PlatformController:
         phi, theta, psi = state.attitude_rad
         tilt = math.cos(phi) * math.cos(theta)
 
-        # 1. position channels
-        e = [state.position_m[i] - ref.position_m[i] for i in range(3)]
-        ed = [state.velocity_m_s[i] - ref.velocity_m_s[i] for i in range(3)]
-        acc = [0.0, 0.0, 0.0]
-        s_pos = [0.0, 0.0, 0.0]
-        pos_axes = self._pos_axes
-        if ref.in_contact and self.gains.contact_x is not None:
-            pos_axes = (self.gains.contact_x, pos_axes[1], pos_axes[2])
-        for i, axis in enumerate(pos_axes):
-            s_pos[i], _, acc_r, k = axis_terms(e[i], ed[i], 0.0, ref.acceleration_m_s2[i], axis.surface,
-                                               axis.reaching)
-            # rbfnn-paper: the network supplies the equivalent control below
-            acc[i] = -k if paper else acc_r - k
-        acc[0] += ref.contact_force_n / m  # Eq. 10-12: hold the wall's reaction
+        # 1. position channels (Eqs. 14-19 per axis)
+        p, v = state.position_m, state.velocity_m_s
+        p_d, v_d, a_d = ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2
+        e0, e1, e2 = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
+        ed0, ed1, ed2 = v[0] - v_d[0], v[1] - v_d[1], v[2] - v_d[2]
+        law_x, law_y, law_z = self._pos_laws
+        if ref.in_contact and self._contact_x_law is not None:
+            law_x = self._contact_x_law
+        s0, _, acc_r0, k0 = law_x.terms(e0, ed0, 0.0, a_d[0])
+        s1, _, acc_r1, k1 = law_y.terms(e1, ed1, 0.0, a_d[1])
+        s2, _, acc_r2, k2 = law_z.terms(e2, ed2, 0.0, a_d[2])
+        if paper:  # the network supplies the equivalent control below
+            acc0, acc1, acc2 = -k0, -k1, -k2
+        else:
+            acc0, acc1, acc2 = acc_r0 - k0, acc_r1 - k1, acc_r2 - k2
+        acc0 += ref.contact_force_n / m  # Eq. 10-12: hold the wall's reaction
 
         thrust_net = 0.0
         bank = self._pos_bank
         if bank is not None:
-            x = [
-                [e[i], ed[i], ref.position_m[i], ref.velocity_m_s[i], ref.acceleration_m_s2[i]]
-                for i in range(3)
-            ]
-            h = bank.activations(x)
-            out = bank.output(h)
+            x = (
+                (e0, ed0, p_d[0], v_d[0], a_d[0]),
+                (e1, ed1, p_d[1], v_d[1], a_d[1]),
+                (e2, ed2, p_d[2], v_d[2], a_d[2]),
+            )
             if paper:
-                # x, y: equivalent acceleration; z: equivalent thrust u_eq [N] (Eq. 26-28)
-                acc[0] += float(out[0])
-                acc[1] += float(out[1])
-                thrust_net = float(out[2])
-                weight = (1.0, 1.0, tilt / m)
+                # x, y: equivalent acceleration; z: equivalent thrust u_eq [N] (Eq. 26-28),
+                # learning through the altitude input gain cos(phi) cos(theta) / m (Eq. 32)
+                out0, out1, thrust_net = bank.output_and_adapt(x, (s0, s1, (tilt / m) * s2), dt)
             else:
-                acc[0] += float(out[0])
-                acc[1] += float(out[1])
-                acc[2] += float(out[2])
-                weight = (1.0, 1.0, 1.0)
-            bank.adapt(h, [weight[i] * s_pos[i] for i in range(3)], dt)
+                out0, out1, out2 = bank.output_and_adapt(x, (s0, s1, s2), dt)
+                acc2 += out2
+            acc0 += out0
+            acc1 += out1
         # the terminal terms are steep away from the surface: a few mm of error must not
         # become a free fall or a full-tilt dash, so the virtual controls are bounded
         lim_xy, (lim_down, lim_up) = self.gains.max_horizontal_acc_m_s2, self.gains.vertical_acc_range_m_s2
-        acc[0] = max(-lim_xy, min(lim_xy, acc[0]))
-        acc[1] = max(-lim_xy, min(lim_xy, acc[1]))
+        acc0 = max(-lim_xy, min(lim_xy, acc0))
+        acc1 = max(-lim_xy, min(lim_xy, acc1))
         if not paper:
-            acc[2] = max(-lim_down, min(lim_up, acc[2]))
+            acc2 = max(-lim_down, min(lim_up, acc2))
 
         # 2. virtual controls -> desired roll/pitch and collective thrust (Eq. 3)
         cpsi, spsi = math.cos(psi), math.sin(psi)
-        a_f = acc[0] * cpsi + acc[1] * spsi
-        a_l = -acc[0] * spsi + acc[1] * cpsi
+        a_f = acc0 * cpsi + acc1 * spsi
+        a_l = -acc0 * spsi + acc1 * cpsi
         if paper:
-            thrust = thrust_net + m * acc[2] / max(tilt, 0.2)
+            thrust = thrust_net + m * acc2 / max(tilt, 0.2)
             vertical = max(thrust * tilt / m, 0.1 * g)
         else:
-            vertical = max(acc[2] + g, 0.1 * g)
+            vertical = max(acc2 + g, 0.1 * g)
             thrust = m * vertical / max(tilt, 0.2)
         lim = self.gains.max_tilt_rad
         theta_d = max(-lim, min(lim, math.atan2(a_f, vertical)))
@@ -285,9 +289,9 @@ class PlatformController:
         att_d = (phi_d, theta_d, ref.yaw_rad)
 
         if self.mode is OutputMode.ATTITUDE:
-            return PlatformCommand(thrust, (0.0, 0.0, 0.0), att_d, (*s_pos, 0.0, 0.0, 0.0))
+            return PlatformCommand(thrust, (0.0, 0.0, 0.0), att_d, (s0, s1, s2, 0.0, 0.0, 0.0))
         torque, s_att = self._attitude(dt, att_d, state, paper, ref.torque_feedforward_nm)
-        return PlatformCommand(thrust, torque, att_d, (*s_pos, *s_att))
+        return PlatformCommand(thrust, torque, att_d, (s0, s1, s2, *s_att))
 
     def _desired_attitude_rate(self, dt: float, att_d: Triple) -> list[float]:
         """Filtered finite difference of the desired attitude [rad/s]."""
@@ -297,8 +301,9 @@ class PlatformController:
             return self._att_d_rate
         alpha = dt / (self.gains.desired_rate_filter_s + dt)
         rate = self._att_d_rate
-        for i in range(3):
-            rate[i] += alpha * ((att_d[i] - prev[i]) / dt - rate[i])
+        rate[0] += alpha * ((att_d[0] - prev[0]) / dt - rate[0])
+        rate[1] += alpha * ((att_d[1] - prev[1]) / dt - rate[1])
+        rate[2] += alpha * ((att_d[2] - prev[2]) / dt - rate[2])
         return rate
 
     def _attitude(
@@ -307,43 +312,40 @@ class PlatformController:
         """Attitude NGFTSMC torques u2..u4 (Eq. 4 model, same law as Eq. 19)."""
         ixx, iyy, izz = self.model.inertia_kg_m2
         att = state.attitude_rad
-        rates = state.euler_rate_rad_s
-        att_d_rate = self._desired_attitude_rate(dt, att_d)
-        e = [att[0] - att_d[0], att[1] - att_d[1], _wrap(att[2] - att_d[2])]
-        ed = [rates[i] - att_d_rate[i] for i in range(3)]
-        s = [0.0, 0.0, 0.0]
-        acc = [0.0, 0.0, 0.0]
-        for i, axis in enumerate(self._att_axes):
-            s[i], _, acc_r, k = axis_terms(e[i], ed[i], 0.0, 0.0, axis.surface, axis.reaching)
-            acc[i] = -k if paper else acc_r - k
-        pd, td, yd = rates
-        inertia = (ixx, iyy, izz)
+        pd, td, yd = state.euler_rate_rad_s
+        rd0, rd1, rd2 = self._desired_attitude_rate(dt, att_d)
+        e0, e1, e2 = att[0] - att_d[0], att[1] - att_d[1], _wrap(att[2] - att_d[2])
+        ed0, ed1, ed2 = pd - rd0, td - rd1, yd - rd2
+        law_r, law_p, law_y = self._att_laws
+        s0, _, acc_r0, k0 = law_r.terms(e0, ed0, 0.0, 0.0)
+        s1, _, acc_r1, k1 = law_p.terms(e1, ed1, 0.0, 0.0)
+        s2, _, acc_r2, k2 = law_y.terms(e2, ed2, 0.0, 0.0)
         if paper:
-            torque = [inertia[i] * acc[i] for i in range(3)]
+            u0, u1, u2 = ixx * -k0, iyy * -k1, izz * -k2
         else:
-            torque = [
-                ixx * acc[0] - (iyy - izz) * td * yd,
-                iyy * acc[1] - (izz - ixx) * pd * yd,
-                izz * acc[2] - (ixx - iyy) * pd * td,
-            ]
+            u0 = ixx * (acc_r0 - k0) - (iyy - izz) * td * yd
+            u1 = iyy * (acc_r1 - k1) - (izz - ixx) * pd * yd
+            u2 = izz * (acc_r2 - k2) - (ixx - iyy) * pd * td
         bank = self._att_bank
         self.last_network_torque_nm = (0.0, 0.0, 0.0)
         if bank is not None:
-            x = [[e[i], ed[i], att_d[i], att_d_rate[i], 0.0] for i in range(3)]
-            h = bank.activations(x)
-            out = bank.output(h)
-            if paper:
-                torque = [torque[i] + float(out[i]) for i in range(3)]
-                weight = self._att_input_gain
-            else:
-                net = [inertia[i] * float(out[i]) for i in range(3)]
-                torque = [torque[i] + net[i] for i in range(3)]
-                self.last_network_torque_nm = (net[0], net[1], net[2])
-                weight = (1.0, 1.0, 1.0)
-            bank.adapt(h, [weight[i] * s[i] for i in range(3)], dt)
+            x = ((e0, ed0, att_d[0], rd0, 0.0), (e1, ed1, att_d[1], rd1, 0.0), (e2, ed2, att_d[2], rd2, 0.0))
+            if paper:  # the network's output is a torque; it learns through 1 / I (Eq. 32)
+                g0, g1, g2 = self._att_input_gain
+                out0, out1, out2 = bank.output_and_adapt(x, (g0 * s0, g1 * s1, g2 * s2), dt)
+                u0, u1, u2 = u0 + out0, u1 + out1, u2 + out2
+            else:  # a residual angular acceleration
+                out0, out1, out2 = bank.output_and_adapt(x, (s0, s1, s2), dt)
+                net = (ixx * out0, iyy * out1, izz * out2)
+                u0, u1, u2 = u0 + net[0], u1 + net[1], u2 + net[2]
+                self.last_network_torque_nm = net
         limit = self.gains.torque_limit_nm
-        out_t = add_torque_feedforward((torque[0], torque[1], torque[2]), feedforward, limit)
-        return out_t, (s[0], s[1], s[2])
+        return add_torque_feedforward((u0, u1, u2), feedforward, limit), (s0, s1, s2)
+
+
+def _axis_laws(axes: tuple[AxisGains, AxisGains, AxisGains]) -> tuple[AxisLaw, AxisLaw, AxisLaw]:
+    a, b, c = axes
+    return (AxisLaw(a.surface, a.reaching), AxisLaw(b.surface, b.reaching), AxisLaw(c.surface, c.reaching))
 
 
 def _wrap(angle: float) -> float:

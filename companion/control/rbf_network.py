@@ -74,6 +74,7 @@ class RBFNetwork:
         self.gains = gains
         self._outputs = outputs
         self._w = [[0.0] * outputs for _ in range(count + (1 if bias_unit else 0))]
+        self._centre_tuples = tuple(tuple(row) for row in self._centres)
 
     @property
     def input_count(self) -> int:
@@ -96,8 +97,8 @@ class RBFNetwork:
             h = []
             for c in self._centres:
                 d2 = 0.0
-                for j in range(len(c)):
-                    d = xn[j] - c[j]
+                for xj, cj in zip(xn, c, strict=True):
+                    d = xj - cj
                     d2 += d * d
                 h.append(exp(-d2 * k))
         if self.bias_unit:
@@ -140,6 +141,80 @@ class RBFNetwork:
             for wj in self._w:
                 for i in range(len(wj)):
                     wj[i] *= f
+
+    def output_and_adapt(
+        self, x: Sequence[float], s: Sequence[float], dt: float, learn: bool = True,
+    ) -> list[float]:
+        """``W_hat^T h(X)`` (Eqs. 25, 46) with the weights as they were, then (``learn``) Eq. 54.
+
+        The same numbers, bit for bit, as ``h = activations(x); out = output(h)`` followed
+        by ``adapt(h, s, dt)``, but in one pass over the neurons and without the lists in
+        between: the arm's residual network (3 inputs, 3 outputs) runs at 1 kHz. Other
+        shapes take the three calls.
+        """
+        if len(self._offset) != 3 or len(x) != 3 or self._outputs != 3 or len(s) != 3:
+            h = self.activations(x)
+            out = self.output(h)
+            if learn:
+                self.adapt(h, s, dt)
+            return out
+        g = self.gains
+        rate = dt * g.learning_rate
+        keep = 1.0 - rate * g.leakage
+        s0, s1, s2 = s
+        # the Euler step of Eq. 54 read for W_hat: w <- keep w - rate s h (none in the dead
+        # zone unless there is leakage)
+        update = False
+        step0 = step1 = step2 = 0.0
+        if learn:
+            active = max(abs(s0), abs(s1), abs(s2)) > g.dead_zone
+            update = active or g.leakage != 0.0
+            if active:
+                step0, step1, step2 = rate * float(s0), rate * float(s1), rate * float(s2)
+        off0, off1, off2 = self._offset
+        sc0, sc1, sc2 = self._inv_scale
+        x0, x1, x2 = (x[0] - off0) * sc0, (x[1] - off1) * sc1, (x[2] - off2) * sc2
+        k = self._k
+        exp = math.exp
+        rows = self._w
+        o0 = o1 = o2 = 0.0
+        norm_sq = 0.0
+        j = 0
+        for c0, c1, c2 in self._centre_tuples:
+            hj = exp(-((x0 - c0) ** 2 + (x1 - c1) ** 2 + (x2 - c2) ** 2) * k)  # Eq. 25
+            wj = rows[j]
+            w0, w1, w2 = wj
+            o0 += hj * w0
+            o1 += hj * w1
+            o2 += hj * w2
+            if update:
+                w0 = keep * w0 - step0 * hj
+                w1 = keep * w1 - step1 * hj
+                w2 = keep * w2 - step2 * hj
+                wj[0], wj[1], wj[2] = w0, w1, w2
+                norm_sq = norm_sq + w0 * w0 + w1 * w1 + w2 * w2
+            j += 1
+        if self.bias_unit:  # h = 1
+            wj = rows[j]
+            w0, w1, w2 = wj
+            o0 += w0
+            o1 += w1
+            o2 += w2
+            if update:
+                w0 = keep * w0 - step0
+                w1 = keep * w1 - step1
+                w2 = keep * w2 - step2
+                wj[0], wj[1], wj[2] = w0, w1, w2
+                norm_sq = norm_sq + w0 * w0 + w1 * w1 + w2 * w2
+        if update:
+            bound = g.max_weight_norm
+            if norm_sq > bound * bound:  # projection onto ||W_hat||_F <= bound
+                f = bound / math.sqrt(norm_sq)
+                for wj in rows:
+                    wj[0] *= f
+                    wj[1] *= f
+                    wj[2] *= f
+        return [o0, o1, o2]
 
 
 class RBFBank:
@@ -232,3 +307,51 @@ class RBFBank:
                 f = bound / math.sqrt(norm_sq)
                 for j in range(len(wk)):
                     wk[j] *= f
+
+    def output_and_adapt(self, x: Sequence[Sequence[float]], s: Sequence[float], dt: float) -> list[float]:
+        """``W_hat_k^T h(X_k)`` per channel with the weights as they were, then Eq. 32.
+
+        The same numbers, bit for bit, as ``h = activations(x); out = output(h)`` followed
+        by ``adapt(h, s, dt)``, in one pass per channel and without the lists in between.
+        """
+        g = self.gains
+        rate = dt * g.learning_rate
+        keep = 1.0 - rate * g.leakage
+        bound_sq = g.max_weight_norm * g.max_weight_norm
+        dead = g.dead_zone
+        inv_scale = self._inv_scale
+        pairs = self._pairs
+        k = self._inv_width_sq
+        exp = math.exp
+        bias = self.bias_unit
+        out = []
+        for wk, row, sk in zip(self._w, x, s, strict=True):
+            s1 = s2 = 0.0
+            for xj, sc in zip(row, inv_scale, strict=True):
+                v = xj * sc
+                s1 += v
+                s2 += v * v
+            step = rate * sk if (sk > dead or sk < -dead) else 0.0
+            acc = 0.0
+            norm_sq = 0.0
+            j = 0
+            for two_v, off in pairs:
+                hj = exp((two_v * s1 - s2 - off) * k)  # Eq. 25 for the diagonal centres
+                wj = wk[j]
+                acc += wj * hj
+                w = keep * wj - step * hj  # Eq. 32 read for W_hat
+                wk[j] = w
+                norm_sq += w * w
+                j += 1
+            if bias:  # h = 1
+                wj = wk[j]
+                acc += wj
+                w = keep * wj - step
+                wk[j] = w
+                norm_sq += w * w
+            out.append(acc)
+            if norm_sq > bound_sq:
+                f = g.max_weight_norm / math.sqrt(norm_sq)
+                for j in range(len(wk)):
+                    wk[j] *= f
+        return out

@@ -146,3 +146,89 @@ def axis_terms(
     if r.robust != 0.0:
         k += r.robust * switching(s, r.boundary_layer)
     return s, ref_vel - pos_term, ref_acc - slope * e_dot, k
+
+
+class AxisLaw:
+    """One channel's :func:`axis_terms` with its gain-only constants worked out once.
+
+    :meth:`terms` returns exactly (bit for bit) what ``axis_terms(e, e_dot, ref_vel,
+    ref_acc, surface, reaching)`` returns: the same floating-point operations in the same
+    order, with :func:`sig_power`, :func:`sig_power_slope` and :func:`switching` written
+    in line and the cubic coefficients of the regularisation precomputed. The arm runs
+    three of these per 1 kHz step and the platform six per 500 Hz step, where the calls
+    cost more than the arithmetic. Gains outside the paper's ranges (``power < 1``,
+    ``mu2 < 1 <= nu2``) fall back to :func:`axis_terms` itself.
+    """
+
+    __slots__ = (
+        "_alpha1", "_alpha2", "_beta1", "_beta2", "_boundary_layer", "_cubic_a", "_cubic_b",
+        "_cubic_b3", "_eps", "_eps_s", "_general", "_mu2", "_nu2", "_p", "_p_minus_1",
+        "_reach_a", "_reach_b", "_robust", "reaching", "surface",
+    )
+
+    def __init__(self, surface: SurfaceGains, reaching: ReachingGains) -> None:
+        self.surface = surface
+        self.reaching = reaching
+        self._general = not (surface.power < 1.0 and reaching.mu2 < 1.0 <= reaching.nu2)
+        p, eps = surface.power, surface.eps
+        self._alpha1, self._beta1 = surface.alpha1, surface.beta1
+        self._p, self._p_minus_1, self._eps = p, p - 1.0, eps
+        # the odd cubic a x + b x^3 inside |e| < eps (see sig_power); only used when p < 1
+        self._cubic_a = 0.5 * (3.0 - p) * eps ** (p - 1.0) if eps > 0.0 else 0.0
+        self._cubic_b = 0.5 * (p - 1.0) * eps ** (p - 3.0) if eps > 0.0 else 0.0
+        self._cubic_b3 = 3.0 * self._cubic_b
+        mu2, eps_s = reaching.mu2, reaching.eps
+        self._alpha2, self._beta2 = reaching.alpha2, reaching.beta2
+        self._mu2, self._nu2, self._eps_s = mu2, reaching.nu2, eps_s
+        self._reach_a = 0.5 * (3.0 - mu2) * eps_s ** (mu2 - 1.0) if eps_s > 0.0 else 0.0
+        self._reach_b = 0.5 * (mu2 - 1.0) * eps_s ** (mu2 - 3.0) if eps_s > 0.0 else 0.0
+        self._robust, self._boundary_layer = reaching.robust, reaching.boundary_layer
+
+    def terms(
+        self, e: float, e_dot: float, ref_vel: float, ref_acc: float,
+    ) -> tuple[float, float, float, float]:
+        """``(s, x_r_dot, x_r_ddot, K(s))`` of Eqs. 14 / 42, 44 and 18 / 49, as :func:`axis_terms`."""
+        if self._general:
+            return axis_terms(e, e_dot, ref_vel, ref_acc, self.surface, self.reaching)
+        # sig(e)^p and its slope: exact outside eps, the C1 cubic inside (and for NaN)
+        ae = abs(e)
+        if ae >= self._eps:
+            if ae > 0.0:
+                power = ae ** self._p
+                sig_e = power if e > 0.0 else -power
+            else:  # eps == 0 and e == 0
+                sig_e = 0.0
+            slope_e = self._p * ae ** self._p_minus_1
+        else:
+            a, b = self._cubic_a, self._cubic_b
+            sig_e = e * (a + b * e * e)
+            slope_e = a + self._cubic_b3 * e * e
+        pos_term = self._alpha1 * e + self._beta1 * sig_e
+        s = e_dot + pos_term
+        slope = self._alpha1 + self._beta1 * slope_e
+        # K(s): alpha2 sig(s)^mu2 (mu2 < 1, regularised) + beta2 sig(s)^nu2 (nu2 >= 1, exact)
+        a_s = abs(s)
+        if a_s >= self._eps_s:
+            if a_s > 0.0:
+                power = a_s ** self._mu2
+                sig_mu = power if s > 0.0 else -power
+            else:
+                sig_mu = 0.0
+        else:
+            sig_mu = s * (self._reach_a + self._reach_b * s * s)
+        if a_s > 0.0:
+            power = a_s ** self._nu2
+            sig_nu = power if s > 0.0 else -power
+        else:
+            sig_nu = 0.0
+        k = self._alpha2 * sig_mu + self._beta2 * sig_nu
+        robust = self._robust
+        if robust != 0.0:
+            layer = self._boundary_layer
+            if layer <= 0.0:
+                k += robust * (0.0 if s == 0.0 else math.copysign(1.0, s))
+            else:
+                v = s / layer
+                k += robust * (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v))
+        return s, ref_vel - pos_term, ref_acc - slope * e_dot, k
+

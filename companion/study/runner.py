@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from companion.control.arm_controller import ArmMeasurement, ArmReference, ArmSpace
+from companion.control.arm_controller import ArmCommand, ArmMeasurement, ArmReference, ArmSpace
 from companion.control.arm_kinematics import PlanarArmKinematics
 from companion.control.platform_controller import (
     PlatformReference,
     PlatformState,
 )
-from companion.control.trajectory import QuinticSegment
+from companion.control.trajectory import QuinticSegment, quintic_blend
 from companion.profile import StudyProfile
 from companion.sim.arm import ArmPlant
 from companion.sim.contact import WallContact
@@ -40,6 +40,7 @@ from companion.study.metrics import compute_metrics
 from companion.vehicle_control import ContactTarget, Pose
 
 Progress = Callable[[float], None]
+Triple = tuple[float, float, float]
 
 
 @dataclass
@@ -62,6 +63,10 @@ class _Recorder:
 
     def add(self, *values: float) -> None:
         self.rows.append(values)
+
+    def add_row(self, row: tuple[float, ...]) -> None:
+        """One row already in column order (no argument packing: the 1 kHz arm record)."""
+        self.rows.append(row)
 
     def arrays(self) -> dict[str, np.ndarray]:
         data = np.array(self.rows, dtype=float).reshape(-1, len(self.names))
@@ -189,30 +194,41 @@ class _ArmLoop:
         q_goal = self.kin.inverse(*self.target)
         self.approach = QuinticSegment(sc.approach.start_s, sc.approach.end_s - sc.approach.start_s,
                                        sc.approach.start_joints_rad, q_goal)
+        start = self.approach.start
+        self._approach_start = (start[0], start[1], start[2])
+        self._approach_delta = (q_goal[0] - start[0], q_goal[1] - start[1], q_goal[2] - start[2])
+        self._approach_end_s = sc.approach.end_s
+        self._ramp_start_s = sc.contact.ramp_start_s
         self.dt = 1.0 / profile.arm.rate_hz
         self.in_contact_phase = False
         self.last_tau = (0.0, 0.0, 0.0)
 
-    def step(self, t: float, q: tuple[float, float, float], qd: tuple[float, float, float], force_meas: float,
-             wall_x: float, base_velocity_x: float = 0.0, gravity_xz: tuple[float, float] | None = None,
-             joint_reference: bool = True) -> tuple[Any, tuple[float, ...], float]:
+    def approach_sample(self, t: float) -> tuple[Triple, Triple, Triple]:
+        """``self.approach.sample(t)`` (the same numbers) without its generic per-coordinate loops."""
+        b, bd, bdd = quintic_blend(t, self.approach.t0, self.approach.duration)
+        s0, s1, s2 = self._approach_start
+        d0, d1, d2 = self._approach_delta
+        return ((s0 + b * d0, s1 + b * d1, s2 + b * d2), (bd * d0, bd * d1, bd * d2),
+                (bdd * d0, bdd * d1, bdd * d2))
+
+    def step(self, t: float, q: Triple, qd: Triple, force_meas: float, wall_x: float,
+             base_velocity_x: float = 0.0, gravity_xz: tuple[float, float] | None = None,
+             joint_reference: bool = True) -> tuple[ArmCommand, tuple[float, ...], float]:
         """Torques for one arm period; returns (command, reference row, desired force).
 
         In task space the reference row's joint part is the inverse kinematics of the task
         reference (for the metrics), or NaN with ``joint_reference=False`` (filled in after
         the run by :func:`_task_joint_reference`).
         """
-        sc = self.profile.scenario
-        assert sc.approach is not None
-        if t < sc.approach.end_s:  # free space: no force is asked for before the approach ends
+        if t < self._approach_end_s:  # free space: no force is asked for before the approach ends
             force_d = 0.0
-            pos, vel, acc = self.approach.sample(t)  # three-element tuples
-            ref = ArmReference(ArmSpace.JOINT, pos, vel, acc)  # type: ignore[arg-type]
+            pos, vel, acc = self.approach_sample(t)
+            ref = ArmReference(ArmSpace.JOINT, pos, vel, acc)
             q_ref = pos
-            eta_ref = self.kin.forward(pos) if joint_reference else (math.nan, math.nan, math.nan)
+            eta_ref = self.kin.forward(pos) if joint_reference else _NAN3
         else:
-            force_d, force_rate = builders.force_profile(t, sc.contact)
-            if t >= sc.contact.ramp_start_s:
+            force_d, force_rate = builders.force_profile(t, self.profile.scenario.contact)
+            if t >= self._ramp_start_s:
                 if not self.in_contact_phase:
                     self.impedance.reset()
                     self.in_contact_phase = True
@@ -221,12 +237,15 @@ class _ArmLoop:
                 x_d, xd_d, xdd_d = wall_x, 0.0, 0.0
             eta_ref = (x_d, self.target[1], self.target[2])
             ref = ArmReference(ArmSpace.TASK, eta_ref, (xd_d - base_velocity_x, 0.0, 0.0), (xdd_d, 0.0, 0.0))
-            q_ref = (math.nan, math.nan, math.nan)
+            q_ref = _NAN3
             if joint_reference:
                 with contextlib.suppress(ValueError):
                     q_ref = self.kin.inverse(*eta_ref)
         cmd = self.ctl.step(self.dt, ref, ArmMeasurement(q, qd, force_meas, gravity_xz))
         return cmd, (*q_ref, *eta_ref), force_d
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
 
 
 def _task_joint_reference(kin: PlanarArmKinematics, columns: dict[str, np.ndarray]) -> None:
@@ -262,6 +281,8 @@ def _run_arm(profile: StudyProfile, variant: builders.ControllerVariant, progres
     # the disturbance is a smooth function of time: evaluate it once for the whole run
     disturbance = dist_joint.values(np.arange(steps) * dt_phys).tolist()
     ideal = not profile.sensors.enabled
+    approach_end_s = sc.approach.end_s
+    record = rec.add_row  # one row per arm period, in ARM_COLUMNS order
     for k in range(steps):
         t = k * dt_phys
         if k % n_ctrl == 0:
@@ -276,9 +297,12 @@ def _run_arm(profile: StudyProfile, variant: builders.ControllerVariant, progres
             cmd, ref_row, force_d = loop.step(t, q, qd, fm, wall_x, joint_reference=False)
             tau = cmd.torque_nm
             ex, ez, ephi = plant.ee_pose()
-            pq, _ = plant.joint_state()
-            rec.add(t, pq[0], pq[1], pq[2], *ref_row[:3], ex, ez, ephi, *ref_row[3:], plant.contact_force_n,
-                    fm, force_d, *tau, *cmd.network_torque_nm, float(t >= sc.approach.end_s))
+            (pq0, pq1, pq2), _ = plant.joint_state()
+            q_d0, q_d1, q_d2, ee_d0, ee_d1, ee_d2 = ref_row
+            net0, net1, net2 = cmd.network_torque_nm
+            record((t, pq0, pq1, pq2, q_d0, q_d1, q_d2, ex, ez, ephi, ee_d0, ee_d1, ee_d2,
+                    plant.contact_force_n, fm, force_d, tau[0], tau[1], tau[2], net0, net1, net2,
+                    float(t >= approach_end_s)))
         plant.step(dt_phys, tau, disturbance[k])
         if progress is not None and k % report_every == 0:
             progress(k / steps)
@@ -365,7 +389,7 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
             fm = force_sensor.measure(t, plant.contact_force_n)
             force_d, force_rate = builders.force_profile(t, sc.contact)
             if t < sc.approach.end_s:
-                jp, jv, ja = arm.approach.sample(t)
+                jp, jv, ja = arm.approach_sample(t)
                 arm_cmd = vc.arm_joint_step(dt_arm, pose, q, qd, fm, (jp[0], jp[1], jp[2]),
                                             (jv[0], jv[1], jv[2]), (ja[0], ja[1], ja[2]))
                 q_ref: tuple[float, ...] = (jp[0], jp[1], jp[2])
