@@ -6,7 +6,11 @@ devices (in-process, or the real drivers against the wire emulators with ``--wir
 
 * ``physics`` (sim only): advances the simulated world;
 * ``arm`` (arm.rate_hz, 1 kHz): joints + force sensor -> impedance and task-space
-  NGFTSMC (or a joint-space move) -> joint torques; contact limits checked every tick;
+  NGFTSMC (or a joint-space move) -> joint torques; the safety supervisor
+  (``companion.safety``) checks every device, the contact limits and the command every
+  tick, and its reaction starts here, in the loop (force to zero, tool off the wall, a
+  failed joint switched off, platform commands stopped), the mission's safe sequence
+  finishing it;
 * ``platform`` (platform.rate_hz): autopilot state -> platform NGFTSMC -> thrust and
   torques or thrust and attitude; the systemd watchdog is kicked from here, so a hung
   control loop stops it;
@@ -14,7 +18,11 @@ devices (in-process, or the real drivers against the wire emulators with ``--wir
   the status line printed at ``app.status_rate_hz``.
 
 The mission task moves the setpoints phase by phase. SIGTERM/SIGINT cancel it, which runs
-the safe sequence (force to zero, retract, land or hold), flushes the log and exits 0.
+the safe sequence (force to zero, retract, land or hold), flushes the log and exits 0; a
+signal during the safe sequence is logged and the sequence carries on.
+
+In simulation the profile's ``faults:`` (and ``--fault``) are injected from the physics
+tick (``companion.fault_injection``).
 """
 
 from __future__ import annotations
@@ -30,18 +38,27 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from companion.app_profile import AppProfile
+from companion.app_profile import AppProfile, CanJointsDevice
 from companion.control.platform_controller import OutputMode, PlatformReference
 from companion.control.trajectory import QuinticSegment
 from companion.control.variants import ControllerVariant
 from companion.control.wall_estimator import PenetrationMonitor, WallPositionEstimator
 from companion.devices import DeviceSet, build_devices
-from companion.drivers.base import AttitudeSetpoint, JointTorqueCommand, ThrustTorqueSetpoint
+from companion.drivers.base import (
+    AttitudeSetpoint,
+    FlightMode,
+    ForceSample,
+    JointSample,
+    JointTorqueCommand,
+    ThrustTorqueSetpoint,
+)
+from companion.faults import check_schedule
 from companion.mission import Mission
 from companion.mission_runner import ArmMode, MissionResult, MissionRunner
 from companion.recorder import Recorder
+from companion.safety import Fault, HealthSample, Reaction, SafetySupervisor
 from companion.scheduler import (
     FixedRateLoop,
     LoopTiming,
@@ -53,6 +70,9 @@ from companion.scheduler import (
 from companion.sd_notify import Notifier
 from companion.study import builders
 from companion.vehicle_control import ContactTarget, Pose, euler_rates_from_body_rates
+
+if TYPE_CHECKING:
+    from companion.fault_injection import FaultInjector
 
 Triple = tuple[float, float, float]
 
@@ -93,6 +113,11 @@ class _Lockstep:
     platform_loop: FixedRateLoop
     sim_loop: FixedRateLoop
     k: int = 0
+    arm_skipped: int = 0  # arm periods skipped by an injected overrun
+
+
+class LogDirError(Exception):
+    """The flight log cannot be created (the app refuses to start: exit status 2)."""
 
 
 class App:
@@ -122,8 +147,12 @@ class App:
         )
         self.penetration = PenetrationMonitor(imp.target_stiffness_n_m)  # the wall k_t assumed
         self.out_dir = options.out_dir or Path(profile.app.log_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.recorder = Recorder(self.out_dir / "flight.mcap")
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self.recorder = Recorder(self.out_dir / "flight.mcap")
+        except OSError as err:  # before anything is opened or armed
+            raise LogDirError(f"--out / app.log_dir: cannot write the flight log in '{self.out_dir}': "
+                              f"{err.strerror or err}") from err
         self._channels()
         self.runner = MissionRunner(
             mission,
@@ -139,6 +168,27 @@ class App:
             profile.app.stop_retract_s,
             self._preflight,
         )
+        self.supervisor = SafetySupervisor(
+            profile.safety, _servo_temperature_limits(profile), profile.app.on_stop)
+        check_schedule(profile.faults, [p.type for p in mission.phases], options.wire)
+        self.injector: FaultInjector | None = None
+        if profile.faults:
+            from companion.fault_injection import FaultInjector
+
+            if self.devices.world is None:
+                raise ValueError("faults: fault injection needs a simulated world")
+            self.injector = FaultInjector(profile.faults, self.devices.world, self.devices.emulators,
+                                          self._event)
+        self._arm_loop: FixedRateLoop | None = None
+        self._force_valid = True  # False once the supervisor found the force reading unusable
+        self._loops_failed = False
+        self._last_arm_t = math.nan  # the last arm tick [s]
+        self._quick_retract_at = math.inf  # when the arm loop starts a quick retract [s]
+        self._arm_overruns_seen = 0
+        self._arm_missed_in_a_row = 0  # arm periods missed by consecutive overrunning ticks
+        self._frozen_joints: dict[int, float] = {}  # failed joint -> its last reading [rad]
+        self._last_safe_torque: Triple | None = None
+        self._controller_failing_since = math.nan
         self.force_stats = _ForceStats()
         self.force_peak_n = 0.0
         self._truth_counter = 0
@@ -252,17 +302,29 @@ class App:
         if measured is None or js is None:
             return
         fs = d.force_sensor.latest()
-        force = fs.force_n[0] if fs is not None else 0.0
+        for reaction in self.supervisor.check(self._health(t, js, fs)):
+            self._react(t, reaction)
+        if t >= self._quick_retract_at:
+            self._quick_retract(t)
+        force = fs.force_n[0] if fs is not None and self._force_valid else 0.0
         q = (js.position_rad[0], js.position_rad[1], js.position_rad[2])
         qd = (js.velocity_rad_s[0], js.velocity_rad_s[1], js.velocity_rad_s[2])
+        q_live, qd_live = q, qd
+        for i, held in self._frozen_joints.items():  # a failed joint: its last reading, at rest
+            q = (held, q[1], q[2]) if i == 0 else (q[0], held, q[2]) if i == 1 else (q[0], q[1], held)
+            qd = (0.0, qd[1], qd[2]) if i == 0 else (qd[0], 0.0, qd[2]) if i == 1 else (qd[0], qd[1], 0.0)
         vc = self.control
         # one pose per arm period, latency-compensated when `estimation.enabled`
         last = self._last_platform_cmd
         thrust, torque = (last.thrust_n, last.torque_nm) if last is not None else (0.0, (0.0, 0.0, 0.0))
         pushing = force if self.runner.setpoints.arm_mode is ArmMode.CONTACT else 0.0
-        dt = 1.0 / self.profile.arm.rate_hz
-        pose = vc.estimate(dt, measured, q, qd, thrust, torque, pushing)
+        period = 1.0 / self.profile.arm.rate_hz
+        # the time since the last tick [s]: longer than a period after missed ticks
+        dt = period if math.isnan(self._last_arm_t) else min(max(t - self._last_arm_t, period), 10.0 * period)
+        self._last_arm_t = t
+        pose = vc.estimate(dt, measured, q_live, qd_live, thrust, torque, pushing)
         self._pose = pose
+        q, qd = vc.predict_joints(period, pose, q, qd, force)  # across the servos' command delay
         q_level, _ = vc.level_joints(pose, q, qd)
         obs = self.runner.obs
         obs.position_m = pose.position_m
@@ -271,12 +333,41 @@ class App:
         obs.force_n = force
         self.force_peak_n = max(self.force_peak_n, force)
         sp = self.runner.setpoints
-        force_sp = 0.0
         if sp.arm_mode is ArmMode.OFF:
             obs.tool_level = vc.arm.kinematics.forward(q_level)
             return
         if sp.arm_mode is ArmMode.JOINT and sp.arm_path is None:  # hold where it is until told
             sp.arm_path = QuinticSegment(t, 0.0, q_level, q_level)
+        joint_torque: Triple = (math.nan, math.nan, math.nan)
+        error = ""
+        try:
+            joint_torque = self._arm_law(t, dt, pose, q, qd, q_level, force)
+        except (ArithmeticError, ValueError) as err:  # a non-finite torque, a singular Jacobian
+            error = f"{type(err).__name__}: {err}"
+        if self.injector is not None and self.injector.controller_nan():
+            joint_torque = (math.nan, math.nan, math.nan)
+        joint_torque = self._safe_torque(t, joint_torque, error)
+        d.joints.send_torques(JointTorqueCommand(t, joint_torque))
+        self._send_rotors(t, pose)
+        force_sp = sp.desired_force(t)[0] if sp.arm_mode is ArmMode.CONTACT else 0.0
+        self.ch_arm.append(
+            t,
+            *q,
+            *joint_torque,
+            vc.last_tool[0],
+            vc.last_tool[1],
+            vc.last_tool_ref[0],
+            vc.last_tool_ref[1],
+            force,
+            force_sp,
+        )
+
+    def _arm_law(self, t: float, dt: float, pose: Pose, q: Triple, qd: Triple, q_level: Triple,
+                 force: float) -> Triple:
+        """Joint torques [N m] of the arm law for the current setpoints (joint move or contact)."""
+        vc = self.control
+        sp = self.runner.setpoints
+        obs = self.runner.obs
         if sp.arm_mode is ArmMode.JOINT and sp.arm_path is not None:
             p, v, a = sp.arm_path.sample(t)
             cmd = vc.arm_joint_step(
@@ -305,34 +396,136 @@ class App:
             self._contact_checks(t, force, penetration)
             if sp.in_hold_segment:
                 self._hold_sample(force, force_sp)
-        d.joints.send_torques(JointTorqueCommand(t, cmd.torque_nm))
-        self._send_rotors(t, pose)
-        self.ch_arm.append(
-            t,
-            *q,
-            *cmd.torque_nm,
-            vc.last_tool[0],
-            vc.last_tool[1],
-            vc.last_tool_ref[0],
-            vc.last_tool_ref[1],
-            force,
-            force_sp,
+        return cmd.torque_nm
+
+    def _health(self, t: float, js: JointSample, fs: ForceSample | None) -> HealthSample:
+        """This tick's inputs of the safety supervisor."""
+        d = self.devices
+        status = d.autopilot.status()
+        vs = d.autopilot.latest_state()
+        sp = self.runner.setpoints
+        arm_loop = self._arm_loop
+        if arm_loop is not None:
+            missed = arm_loop.stats.overruns - self._arm_overruns_seen  # by the previous tick
+            self._arm_overruns_seen = arm_loop.stats.overruns
+            self._arm_missed_in_a_row = self._arm_missed_in_a_row + missed if missed else 0
+        return HealthSample(
+            t_s=t,
+            link_ok=status.link_ok,
+            telemetry_seq=None if vs is None else vs.seq,
+            armed=status.armed,
+            mode=status.mode,
+            commanding_platform=sp.platform_active,
+            battery_v=status.battery_v,
+            position_m=None if vs is None else vs.position_m,
+            force_seq=None if fs is None else fs.seq,
+            force_n=math.nan if fs is None else fs.force_n[0],
+            arm_active=sp.arm_mode is not ArmMode.OFF,
+            joint_reply_age_s=tuple(d.joints.reply_age_s(i) for i in range(d.joints.joint_count)),
+            joint_error_code=js.error_code,
+            joint_temperature_c=js.temperature_c,
+            arm_missed_periods=self._arm_missed_in_a_row,
         )
 
     def _contact_checks(self, t: float, force: float, penetration_m: float) -> None:
+        if not math.isnan(self.runner.setpoints.release_t0):
+            return  # releasing: the limits no longer apply
         max_force, max_pen = self.runner.contact_limits
+        reaction = self.supervisor.check_contact(t, force, max_force, penetration_m, max_pen)
+        if reaction is not None:
+            self._react(t, reaction)
+
+    def _react(self, t: float, reaction: Reaction) -> None:
+        """Start a fault reaction from the loop; the mission's safe sequence finishes it."""
         sp = self.runner.setpoints
-        if (force > max_force or penetration_m > max_pen) and math.isnan(sp.release_t0):
-            reason = (
-                f"contact force {force:.2f} N above {max_force:g} N"
-                if force > max_force
-                else f"penetration {penetration_m * 1e3:.2f} mm above {max_pen * 1e3:g} mm"
-            )
-            # force to zero now, from this loop, not at the mission's next poll
+        self._event("fault", f"{reaction.fault.value}: {reaction.reason}")
+        self._event("reaction", f"{reaction.fault.value}: {reaction.describe()}")
+        if reaction.joint is not None:
+            sp.torque_off_joints.add(reaction.joint)
+        if not reaction.force_valid:
+            self._force_valid = False
+        if reaction.stop_platform:
+            sp.platform_active = False
+        self._take_force_off(t, reaction)
+        self.runner.fault(reaction)
+
+    def _take_force_off(self, t: float, reaction: Reaction) -> None:
+        """Pressing: the commanded force to zero over safety.force_ramp_s and the tool pulled
+        safety.backoff_m off the wall (in task space, so the body's motion is taken out).
+        Moving in joint space outside the safe sequence: stop where it is. A failed joint's
+        reading is no longer used: the law holds its last value, so the other joints do not
+        chase the joint as it goes limp (it sheds the force under gravity)."""
+        sp = self.runner.setpoints
+        cfg = self.profile.safety
+        if reaction.joint is not None:
+            js = self.devices.joints.latest()
+            if js is not None:
+                self._frozen_joints.setdefault(reaction.joint, js.position_rad[reaction.joint])
+        if sp.arm_mode is ArmMode.CONTACT and math.isnan(sp.backoff_t0):
             sp.release_from_n = sp.desired_force(t)[0]
             sp.release_t0 = t
-            sp.release_s = min(self.profile.app.stop_release_s, 0.2)
-            self.runner.fault(reason)
+            sp.release_s = cfg.force_ramp_s
+            sp.backoff_m, sp.backoff_s, sp.backoff_t0 = cfg.backoff_m, cfg.backoff_s, t
+            sp.touched = True  # a guarded move towards the wall stops where it is
+            if reaction.stop_platform:
+                # the platform is not ours any more (and after a link loss its pose is
+                # stale): nothing keeps the body off the wall, so the arm folds away in
+                # joint space right after the ramp
+                sp.backoff_s = cfg.force_ramp_s
+                self._quick_retract_at = t + cfg.force_ramp_s
+        elif sp.arm_mode is ArmMode.JOINT and not self.runner.in_safe_sequence:
+            q = self.runner.obs.q_level
+            sp.arm_path = QuinticSegment(t, 0.0, q, q)
+
+    def _quick_retract(self, t: float) -> None:
+        """Retract to the stowed posture over safety.quick_retract_s, from the arm loop."""
+        self._quick_retract_at = math.inf
+        sp = self.runner.setpoints
+        if sp.arm_mode is ArmMode.OFF:
+            return
+        q = self.runner.obs.q_level
+        duration = self.profile.safety.quick_retract_s
+        sp.arm_path = QuinticSegment(t, duration, q, self.profile.app.stow_joints_rad)
+        sp.arm_mode = ArmMode.JOINT
+        sp.force_profile = None
+        sp.release_t0 = sp.backoff_t0 = math.nan
+        self._event("reaction", f"quick retract over {self.profile.safety.quick_retract_s:g} s")
+
+    def _safe_torque(self, t: float, torque: Triple, error: str) -> Triple:
+        """The torque to send [N m]: the law's; after a controller fault the last safe one
+        for safety.controller_fault_hold_s, then none; switched-off joints at zero."""
+        sp = self.runner.setpoints
+        if not error and all(math.isfinite(x) for x in torque):
+            self._controller_failing_since = math.nan
+            self._last_safe_torque = torque
+        else:
+            reaction = self.supervisor.check_command(t, torque, error)
+            if reaction is not None:
+                self._react(t, reaction)
+            if math.isnan(self._controller_failing_since):
+                self._controller_failing_since = t
+            held = t - self._controller_failing_since
+            if self._last_safe_torque is not None and held <= self.profile.safety.controller_fault_hold_s:
+                torque = self._last_safe_torque
+            else:
+                if len(sp.torque_off_joints) < 3:
+                    # no arm law any more: the arm goes limp, and the platform law (which counts
+                    # on a working arm) hands the vehicle to the autopilot
+                    sp.torque_off_joints.update(range(3))
+                    limp = Reaction(t, Fault.CONTROLLER, f"arm controller still failing after "
+                                    f"{held * 1e3:.0f} ms: torque off on every joint",
+                                    self.supervisor.platform_action(Fault.CONTROLLER), stop_platform=True,
+                                    all_joints_off=True)
+                    self._react(t, limp)
+                torque = (0.0, 0.0, 0.0)
+        off = sp.torque_off_joints
+        if off:
+            torque = (
+                0.0 if 0 in off else torque[0],
+                0.0 if 1 in off else torque[1],
+                0.0 if 2 in off else torque[2],
+            )
+        return torque
 
     def _hold_sample(self, force_n: float, force_sp_n: float) -> None:
         st = self.force_stats
@@ -415,6 +608,8 @@ class App:
         """Physics step, then the arm and platform steps due at this tick (simulation only)."""
         ls = self._lockstep
         assert ls is not None
+        if self.injector is not None:  # on the app's clock, as the phase start times are
+            self.injector.tick(self.clock.now(), self.runner.phase_started_s)
         self._physics_tick(t)
         world = self.devices.world
         if not self.virtual and world is not None and isinstance(self.clock, VirtualClock):
@@ -423,9 +618,17 @@ class App:
         late = ls.sim_loop.stats.last_lateness_us
         for every, loop in ((ls.arm, ls.arm_loop), (ls.platform, ls.platform_loop)):
             if ls.k % every == 0:
+                missed = 0
+                if loop is ls.arm_loop and self.injector is not None:
+                    # an injected overrun: each arm tick takes `factor` periods
+                    factor = self.injector.arm_period_factor()
+                    ls.arm_skipped += 1
+                    if ls.arm_skipped < factor:
+                        continue
+                    missed, ls.arm_skipped = factor - 1, 0
                 t0 = time.monotonic()
                 loop.step(t)
-                loop.stats.record(late, (time.monotonic() - t0) * 1e6, 0)
+                loop.stats.record(late, (time.monotonic() - t0) * 1e6, missed)
         ls.k += 1
 
     def _timings(self) -> list[LoopTiming]:
@@ -499,8 +702,9 @@ class App:
                 platform_loop=FixedRateLoop("platform", self.profile.platform.rate_hz, self._platform_tick),
                 sim_loop=sim_loop,
             )
+            self._arm_loop = self._lockstep.arm_loop
         else:
-            scheduler.add_loop("arm", self.profile.arm.rate_hz, self._arm_tick)
+            self._arm_loop = scheduler.add_loop("arm", self.profile.arm.rate_hz, self._arm_tick)
             scheduler.add_loop("platform", self.profile.platform.rate_hz, self._platform_tick)
         scheduler.add_loop("status", self.profile.app.status_rate_hz, self._status_tick)
         scheduler.add_loop("timing", 20.0, self._timing_tick)
@@ -516,10 +720,9 @@ class App:
         try:
             done, _ = await asyncio.wait({mission, loops}, return_when=asyncio.FIRST_COMPLETED)
             if loops in done and loops.exception() is not None:
-                mission.cancel()
+                self._loops_failed = True
                 self._event("fault", f"control loop failed: {loops.exception()!r}")
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await mission
+                await self._without_loops(mission)
             self.result = mission.result() if mission.done() and not mission.cancelled() else MissionResult()
         finally:
             for sig in (signal.SIGTERM, signal.SIGINT):
@@ -542,10 +745,40 @@ class App:
                     await stop()
             self.recorder.close()
         summary = self._summary(time.monotonic() - started, self.clock.now() - sim_started)
-        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        try:
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        except OSError as err:  # a full disk: the flight is over and safe; say so, do not crash
+            print(f"companion: warning: summary.json not written: {err}", file=sys.stderr)
         return summary
 
+    async def _without_loops(self, mission: asyncio.Future[Any]) -> None:
+        """The control loops died: nothing runs the arm any more (and in simulation time
+        stands still), so the safe sequence cannot: every joint torque off, the autopilot
+        asked for ``app.on_stop``, the mission stopped."""
+        d = self.devices
+        try:
+            await asyncio.wait_for(d.joints.disable(), 1.0)
+            self._event("safe", "no control loop: torque off on every joint")
+        except Exception as err:  # reported; the stop goes on
+            self._event("safe", f"no control loop: servo disable failed: {err!r}")
+        mode = FlightMode.LAND if self.profile.app.on_stop == "land" else FlightMode.HOLD
+        self.runner.setpoints.platform_active = False
+        try:
+            await asyncio.wait_for(d.autopilot.set_mode(mode), 1.0)
+            self._event("safe", f"no control loop: autopilot asked to {mode.value}")
+        except Exception as err:  # reported; the stop goes on
+            self._event("safe", f"no control loop: {mode.value} failed: {err!r}")
+        mission.cancel()
+        await asyncio.wait({mission}, timeout=0.5)  # wall clock: the sim clock has stopped
+        if not mission.done():
+            mission.cancel()  # its safe sequence waits on a clock that no longer moves
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await mission
+
     def _on_signal(self, mission: asyncio.Future[Any], sig: signal.Signals) -> None:
+        if self.runner.in_safe_sequence and not self._loops_failed:  # it would leave the arm as it is
+            self._event("signal", f"{sig.name}: the safe sequence is running; carrying on")
+            return
         self._event("signal", f"{sig.name}: stopping")
         mission.cancel()
 
@@ -579,11 +812,21 @@ class App:
             "controller": self.profile.app.controller,
             "log": str(self.out_dir / "flight.mcap"),
             "log_health": dataclasses.asdict(self.recorder.health()),
+            "faults_injected": [] if self.injector is None else self.injector.applied,
+            "reactions": [r.as_dict() for r in self.runner.reactions],
         }
         if self.devices.world is not None:
             summary["true_force_error_rms_n"] = st.rms(true=True)
             summary["true_force_error_peak_n"] = st.peak_true if st.n else None
         return summary
+
+
+def _servo_temperature_limits(profile: AppProfile) -> tuple[float, ...]:
+    """Per-joint servo temperature limits [°C]: the CAN servos' own, else safety's."""
+    joints = profile.devices.joints
+    if isinstance(joints, CanJointsDevice):
+        return tuple(s.max_temperature_c for s in joints.servos)
+    return (profile.safety.servo_max_temperature_c,) * 3
 
 
 def run_app(

@@ -12,10 +12,11 @@ can fly with a simulated arm, or a real arm run on the bench against a simulated
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
+from companion.faults import InjectedFault
 from companion.profile import (
     CONFIG_DIR,
     ArmControl,
@@ -106,11 +107,85 @@ class AppCfg(Strict):
         0.5, unit="1/s", ge=0.0, le=2.0, doc="integral of the force error into the wall position (0 = off)")
 
 
+PlatformChoice = Literal["on_stop", "land", "hold"]
+
+
+class SafetyReactions(Strict):
+    """What the autopilot is told once the arm is safe, per fault (``on_stop``: ``app.on_stop``).
+
+    After a pilot takeover the platform is always left to the pilot (no choice here)."""
+
+    link_loss: Literal["land", "hold"] = "land"
+    contact_force: PlatformChoice = "on_stop"
+    penetration: PlatformChoice = "on_stop"
+    force_sensor: PlatformChoice = "on_stop"
+    servo: PlatformChoice = "on_stop"
+    controller: PlatformChoice = "on_stop"
+    loop_overrun: PlatformChoice = "on_stop"
+    battery_low: PlatformChoice = "land"
+    geofence: PlatformChoice = "hold"
+
+
+class GeofenceCfg(Strict):
+    """Box the vehicle must stay in (world frame, z up)."""
+
+    min_m: Vec3 = _f((-10.0, -10.0, -1.0), unit="m", doc="lower corner")
+    max_m: Vec3 = _f((10.0, 10.0, 10.0), unit="m", doc="upper corner")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> GeofenceCfg:
+        for axis, name in enumerate("xyz"):
+            if not self.min_m[axis] < self.max_m[axis]:
+                raise ValueError(
+                    f"{name}: min_m must be below max_m, got {self.min_m[axis]} >= {self.max_m[axis]}")
+        return self
+
+
+class SafetyCfg(Strict):
+    """The safety supervisor's limits (companion.safety) and the fault reactions' timing."""
+
+    force_to_zero_s: float = _f(0.02, unit="s", gt=0.001, le=0.5,
+                                doc="after a fault the contact force is below 0.5 N within this")
+    force_ramp_s: float = _f(0.005, unit="s", gt=0.0, le=0.5,
+                             doc="the commanded force ramps to zero over this (<= force_to_zero_s)")
+    backoff_m: float = _f(0.02, unit="m", gt=0.0, le=0.1, doc="tool pulled back off the wall after a fault")
+    backoff_s: float = _f(0.2, unit="s", gt=0.001, le=2.0, doc="time for that back-off")
+    quick_retract_s: float = _f(0.3, unit="s", gt=0.05, le=5.0,
+                                doc="retract time when the platform is not ours (link loss, pilot)")
+    force_stale_s: float = _f(0.010, unit="s", gt=0.0, le=1.0, doc="no new force sample for this long")
+    force_jump_n: float = _f(10.0, unit="N", gt=0.0, le=500.0, doc="largest plausible change between samples")
+    telemetry_timeout_s: float = _f(0.1, unit="s", gt=0.0, le=5.0, doc="no new vehicle state for this long")
+    link_loss_action_after_s: float = _f(2.0, unit="s", ge=0.0, le=60.0,
+                                         doc="link lost this long: hold or land through the autopilot")
+    servo_silent_s: float = _f(0.02, unit="s", gt=0.0, le=1.0, doc="a joint not answering for this long")
+    servo_max_temperature_c: float = _f(80.0, unit="degC", gt=0.0, le=150.0,
+                                        doc="sim servos (CAN: devices.joints.servos[].max_temperature_c)")
+    controller_fault_hold_s: float = _f(0.01, unit="s", ge=0.0, le=0.5,
+                                        doc="last safe command held this long, then the arm torque off")
+    overrun_streak: int = _f(5, unit="periods", ge=1, le=10_000, doc="arm periods missed in a row")
+    battery_min_v: float = _f(14.0, unit="V", ge=0.0, le=100.0, doc="0 = no check")
+    battery_low_s: float = _f(0.5, unit="s", ge=0.0, le=60.0, doc="below battery_min_v this long")
+    geofence: GeofenceCfg = GeofenceCfg()
+    reactions: SafetyReactions = SafetyReactions()
+
+    @model_validator(mode="after")
+    def _ramp_within_deadline(self) -> SafetyCfg:
+        if self.force_ramp_s > self.force_to_zero_s:
+            raise ValueError(f"force_ramp_s ({self.force_ramp_s:g} s) must not exceed "
+                             f"force_to_zero_s ({self.force_to_zero_s:g} s)")
+        return self
+
+
 class SimWorldCfg(Strict):
     physics_rate_hz: float = _f(1000.0, unit="Hz", ge=100.0, le=5000.0)
     start_position_m: Vec3 = _f((0.0, 0.0, 0.0), unit="m")
     wall_x_m: float = _f(unit="m", ge=-100.0, le=100.0, doc="wall plane x = wall_x_m (world frame)")
     seed: int = _f(1, unit="-", ge=0)
+    offboard_loss_timeout_s: float = _f(
+        1.0, unit="s", gt=0.0, le=60.0, doc="the sim autopilot's offboard-loss timeout (PX4 COM_OF_LOSS_T)")
+    joint_command_delay_ticks: int = _f(
+        0, unit="arm periods", ge=0, le=1,
+        doc="with sensors.enabled: a joint command acts one period late (MIT servo bus)")
 
 
 class AppProfile(Strict):
@@ -122,12 +197,20 @@ class AppProfile(Strict):
     plant: PlantCfg
     sensors: SensorsCfg
     estimation: EstimationCfg = EstimationCfg()
+    safety: SafetyCfg = SafetyCfg()
     sim: SimWorldCfg | None = None
+    faults: list[InjectedFault] = Field(
+        default_factory=list, max_length=100, description="faults injected into the simulation")
 
     @model_validator(mode="after")
     def _sim_world(self) -> AppProfile:
         if self.devices.any_sim and self.sim is None:
             raise ValueError("sim: required when any device has backend: sim")
+        for i, fault in enumerate(self.faults):
+            device = fault.needs_device()
+            if device is not None and not isinstance(getattr(self.devices, device), SimDevice):
+                raise ValueError(f"faults.{i} ({fault.kind}): injected into the simulation only; "
+                                 f"devices.{device} must have backend: sim")
         if isinstance(self.devices.autopilot, MavlinkDevice) and self.platform.output_mode != "attitude":
             raise ValueError(
                 "platform.output_mode: MAVLink autopilots take attitude + thrust only; set 'attitude'"
@@ -135,11 +218,19 @@ class AppProfile(Strict):
         return self
 
 
-def load_app_profile(path: str | Path | None, overrides: list[str] | None = None) -> AppProfile:
-    """Load and validate an app profile (default: the simulated vehicle, config/app/sim.yaml)."""
+def load_app_profile(
+    path: str | Path | None,
+    overrides: list[str] | None = None,
+    faults: list[dict[str, Any]] | None = None,
+) -> AppProfile:
+    """Load and validate an app profile (default: the simulated vehicle, config/app/sim.yaml);
+    ``faults``: raw fault entries (``--fault``) added to the profile's ``faults`` list."""
     file = Path(path) if path is not None else DEFAULT_SIM_PROFILE
     if not file.exists():
         raise ProfileError([f"--profile: no such file '{file}'"])
     tree = apply_overrides(load_yaml_tree(file), overrides or [], AppProfile)
+    if faults:
+        listed = tree.get("faults") or []
+        tree["faults"] = [*listed, *faults] if isinstance(listed, list) else listed
     profile: AppProfile = validate_tree(tree, str(file), AppProfile)
     return profile

@@ -2,6 +2,7 @@
 
     companion scenario SCENARIO [--controller NAME] [--seed N] [--set KEY=VALUE ...]
                                 [--out DIR] [--compare NAME,NAME,...] [--no-plots] [--quiet]
+    companion scenario faults [--out DIR] [--set KEY=VALUE ...]   # the fault matrix
 
 Offline studies run as fast as the machine allows. Bad input (unknown scenario or
 controller, a ``--set`` key that does not exist, a value of the wrong type or out of
@@ -55,6 +56,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override an app-profile field, e.g. sensors.enabled=false",
     )
+    parser.add_argument(
+        "--fault",
+        dest="faults",
+        action="append",
+        default=[],
+        metavar="KIND@T[:DURATION]",
+        help="with --sim: inject a fault at T s (or PHASE+S) for DURATION s, e.g. force_stale@contact+1:0.5;"
+        " parameters follow as ,KEY=VALUE",
+    )
     parser.add_argument("--quiet", action="store_true", help="no live status line")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="fly onboard (as the systemd service does)")
@@ -71,7 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--csv", action="store_true", required=True, help="one CSV per topic")
     export.add_argument("--out", type=Path, dest="export_out", help="folder (default: next to the log)")
     sc = sub.add_parser("scenario", help="run a simulation study (the paper's Section 5 and more)")
-    sc.add_argument("scenario", help=f"scenario name ({', '.join(scenario_names())}) or a YAML file")
+    sc.add_argument(
+        "scenario",
+        help=f"scenario name ({', '.join(scenario_names())}), a YAML file, or 'faults' (the fault matrix)",
+    )
     sc.add_argument("--controller", help=f"controller variant ({', '.join(ControllerVariant.names())})")
     sc.add_argument("--seed", type=int, help="random seed of the plant, disturbances and sensors (>= 0)")
     sc.add_argument(
@@ -86,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--compare", help="comma-separated controllers to run on the same seed")
     sc.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
+    sc.add_argument("--jobs", type=int, default=1, help="faults: flights run at a time (processes)")
     return parser
 
 
@@ -111,6 +125,10 @@ def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
 
 
 def run_scenario(args: argparse.Namespace) -> int:
+    if args.scenario == "faults":
+        from companion.fault_matrix import run_matrix_command
+
+        return run_matrix_command(args.out, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
     overrides = list(args.overrides)
     if args.seed is not None:
         if args.seed < 0:
@@ -190,11 +208,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[object, object] | int:
     from companion.app_profile import load_app_profile
+    from companion.faults import check_schedule, validate_fault_args
     from companion.mission import load_mission
 
     try:
-        profile = load_app_profile(profile_path, list(getattr(args, "overrides", []) or []))
+        faults = validate_fault_args(list(getattr(args, "faults", []) or []))
+        profile = load_app_profile(profile_path, list(getattr(args, "overrides", []) or []), faults)
         mission = load_mission(getattr(args, "mission", None) or profile.app.mission)
+        check_schedule(profile.faults, [p.type for p in mission.phases], bool(getattr(args, "wire", False)))
     except ProfileError as err:
         return _fail(err.problems)
     return profile, mission
@@ -222,6 +243,15 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         return _fail([f"--speed: must be > 0, got {speed}"])
     if getattr(args, "wire", False) and speed is not None:
         return _fail(["--speed runs in-process only: leave out --wire"])
+    if getattr(args, "wire", False) and profile.platform.output_mode != "attitude":
+        return _fail([
+            "--wire: the autopilot is reached over MAVLink, which takes attitude + thrust only, but "
+            f"platform.output_mode is '{profile.platform.output_mode}': "
+            "add --set platform.output_mode=attitude --set platform.rate_hz=250"
+        ])
+    out = getattr(args, "out", None)
+    if out is not None and Path(out).exists() and not Path(out).is_dir():
+        return _fail([f"--out: '{out}' exists and is not a folder"])
     options = AppOptions(
         wire=bool(getattr(args, "wire", False)),
         speed=speed,
@@ -229,7 +259,12 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         status=not getattr(args, "quiet", False),
         notifier=Notifier.from_environment(),
     )
-    summary = run_app(profile, mission, options)  # type: ignore[arg-type]
+    from companion.app import LogDirError
+
+    try:
+        summary = run_app(profile, mission, options)  # type: ignore[arg-type]
+    except LogDirError as err:
+        return _fail([str(err)])
     keys = (
         "mission",
         "phases_completed",

@@ -48,6 +48,9 @@ class DeviceSet:
     start: list[Callable[[], Awaitable[None]]] = field(default_factory=list)
     stop: list[Callable[[], Awaitable[None]]] = field(default_factory=list)
     description: dict[str, str] = field(default_factory=dict)
+    # the wire emulators standing in for sim devices with --wire ("autopilot", "joints",
+    # "force_sensor"), for fault injection
+    emulators: dict[str, Any] = field(default_factory=dict)
 
 
 def build_world(profile: AppProfile) -> SimWorld:
@@ -88,7 +91,8 @@ def build_world(profile: AppProfile) -> SimWorld:
     arm = dataclasses.replace(arm, tool_mass_kg=p.tool_mass_kg)
     sensors = build_sensor_models(s, profile.sim.seed)
     fc = SimWorld.default_fc_params(
-        quad, arm, max_torque_nm=v.platform.max_torque_nm, max_thrust_n=v.platform.max_thrust_n
+        quad, arm, max_torque_nm=v.platform.max_torque_nm, max_thrust_n=v.platform.max_thrust_n,
+        offboard_loss_timeout_s=profile.sim.offboard_loss_timeout_s,
     )
     return SimWorld(
         quad=quad,
@@ -102,9 +106,11 @@ def build_world(profile: AppProfile) -> SimWorld:
     )
 
 
-def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None) -> Autopilot:
+def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None,
+             message_rates_hz: dict[str, float] | None = None) -> Autopilot:
     from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
 
+    extra: dict[str, Any] = {} if message_rates_hz is None else {"message_rates_hz": message_rates_hz}
     config = MavlinkConfig(
         url=url or device.url,
         flavour=device.flavour,
@@ -114,6 +120,7 @@ def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None)
         hover_thrust_normalised=device.hover_thrust_normalised,
         max_thrust_n=profile.vehicle.platform.max_thrust_n,
         signing_key_file=device.signing_key_file,
+        **extra,
     )
     autopilot: Autopilot = MavlinkAutopilot(config, field_prefix="devices.autopilot")
     return autopilot
@@ -147,8 +154,10 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     world = build_world(profile) if d.any_sim else None
     sim_world: Any = world  # only dereferenced on the sim branches, where it exists
     description: dict[str, str] = {}
+    emulators: dict[str, Any] = {}
     start: list[Callable[[], Awaitable[None]]] = []
     stop: list[Callable[[], Awaitable[None]]] = []
+    lockstep: list[Any] = []  # wire emulators stepped with the world
     physics_step: Callable[[float], None] | None = None if world is None else world.step
 
     autopilot: Autopilot
@@ -160,19 +169,28 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     elif isinstance(d.autopilot, SimDevice):
         from companion.sim.vehicle_emulator import VehicleEmulator
 
+        assert profile.sim is not None  # a sim device has a sim world
+        physics_hz = profile.sim.physics_rate_hz
         port = _free_udp_port()
         emulator = VehicleEmulator(
             sim_world.platform_port,
             flavour="px4",
             port=port,
             realtime=False,
+            physics_hz=physics_hz,  # one emulator step per world step: the world's clock
             fc_params=sim_world.flight_controller.params,
         )
         # the emulator's flight controller steps the world; the app's physics loop drives it
         physics_step = emulator.step
+        emulators["autopilot"] = emulator
         start.append(emulator.start)
         stop.append(emulator.stop)
-        autopilot = _mavlink(MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}"), profile)
+        # telemetry at the platform loop's rate (loopback UDP carries it; a 921600 baud
+        # serial link carries ATTITUDE and LOCAL_POSITION_NED at 250 Hz too)
+        rates = {"ATTITUDE": 250.0, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": 250.0,
+                 "SYS_STATUS": 2.0}
+        autopilot = _mavlink(MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}"), profile,
+                             message_rates_hz=rates)
         description["autopilot"] = f"mavlink driver <-> PX4 vehicle emulator on udp 127.0.0.1:{port}"
     else:
         assert isinstance(d.autopilot, MavlinkDevice)
@@ -185,7 +203,9 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     if isinstance(d.joints, SimDevice) and not wire:
         from companion.sim.backends import SimJointActuators
 
-        joints = SimJointActuators(sim_world)
+        assert profile.sim is not None
+        delay = profile.sim.joint_command_delay_ticks if profile.sensors.enabled else 0
+        joints = SimJointActuators(sim_world, command_delay_ticks=delay)
         description["joints"] = "sim (in-process)"
     elif isinstance(d.joints, SimDevice):
         from companion.drivers.can.bus import CanBusConfig
@@ -195,10 +215,11 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         servos = [ServoCfg(can_id=11 + i) for i in range(3)]
         wire_joints = CanJointsDevice(backend="can", interface="virtual", channel=channel, servos=servos)
         configs = _joint_configs(wire_joints)
-        servo_emulator = MitServoEmulator(channel, configs, sim_world.joint_port)
-        start.append(_threaded_start(servo_emulator))
-        stop.append(_threaded_stop(servo_emulator))
-        joints = CanJointActuators(CanBusConfig("virtual", channel), configs, "devices.joints")
+        servo_emulator = MitServoEmulator(channel, configs, sim_world.joint_port, clock=lambda: sim_world.t_s)
+        emulators["joints"] = servo_emulator
+        lockstep.append(servo_emulator)
+        stop.append(_device_stop(servo_emulator))
+        joints = CanJointActuators(CanBusConfig("virtual", channel, polled=True), configs, "devices.joints")
         description["joints"] = "CAN driver <-> MIT servo emulators on a virtual bus"
     else:
         assert isinstance(d.joints, CanJointsDevice)
@@ -223,10 +244,12 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         from companion.sim.can_devices import ForceSensorEmulator
 
         dbc = _dbc_path("config/can/robotous_rft.dbc")
-        force_emulator = ForceSensorEmulator(channel, sim_world.wrench_port, dbc, rate_hz=1000.0)
-        start.append(_threaded_start(force_emulator))
-        stop.append(_threaded_stop(force_emulator))
-        force = CanForceSensor(CanBusConfig("virtual", channel), dbc, "devices.force_sensor")
+        force_emulator = ForceSensorEmulator(channel, sim_world.wrench_port, dbc, rate_hz=1000.0,
+                                             clock=lambda: sim_world.t_s)
+        emulators["force_sensor"] = force_emulator
+        lockstep.append(force_emulator)
+        stop.append(_device_stop(force_emulator))
+        force = CanForceSensor(CanBusConfig("virtual", channel, polled=True), dbc, "devices.force_sensor")
         description["force_sensor"] = "CAN driver <-> force-sensor emulator on a virtual bus"
     else:
         assert isinstance(d.force_sensor, CanForceDevice)
@@ -240,17 +263,26 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         )
         description["force_sensor"] = f"CAN {d.force_sensor.interface}:{d.force_sensor.channel}"
 
-    return DeviceSet(autopilot, joints, force, world, physics_step, start, stop, description)
+    if lockstep:
+        physics_step = _with_emulators(physics_step, lockstep, sim_world)
+    return DeviceSet(autopilot, joints, force, world, physics_step, start, stop, description, emulators)
 
 
-def _threaded_start(device: Any) -> Callable[[], Awaitable[None]]:
-    async def start() -> None:
-        device.start()
+def _with_emulators(step: Callable[[float], None] | None, emulators: list[Any], world: Any
+                    ) -> Callable[[float], None]:
+    """The physics step, then every CAN emulator serviced on the world's clock: a servo
+    answers within its firmware's ~0.1 ms, not whenever a Python thread gets the GIL."""
 
-    return start
+    def step_and_service(dt: float) -> None:
+        if step is not None:
+            step(dt)
+        for emulator in emulators:
+            emulator.service(world.t_s)
+
+    return step_and_service
 
 
-def _threaded_stop(device: Any) -> Callable[[], Awaitable[None]]:
+def _device_stop(device: Any) -> Callable[[], Awaitable[None]]:
     async def stop() -> None:
         device.stop()
 

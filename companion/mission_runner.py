@@ -5,6 +5,13 @@ changes them phase by phase and waits on the app's clock for each exit condition
 that need the autopilot (arm, land) await its commands. On a timeout (``on_timeout:
 abort``), a fault or a stop request the mission ends in the safe sequence: ramp the force
 to zero, retract the arm, then hold or land.
+
+A fault comes from the safety supervisor as a :class:`~companion.safety.Reaction`: the arm
+loop has already started it (the force to zero and the tool off the wall, a failed joint
+switched off, platform commands stopped); the safe sequence finishes it: retract, and the
+reaction's platform action (the autopilot told to land or hold, at once or after
+``platform_after_s``, retried while the link is down; nothing at all after a pilot
+takeover), at once when the reaction hands the platform over, else after the retract.
 """
 
 from __future__ import annotations
@@ -19,7 +26,15 @@ from typing import Protocol
 
 from companion.control.arm_kinematics import PlanarArmKinematics
 from companion.control.trajectory import QuinticSegment, quintic_blend
-from companion.drivers.base import Autopilot, DriverError, FlightMode, ForceSensor, JointActuators
+from companion.drivers.base import (
+    Autopilot,
+    CommandTimeoutError,
+    DriverError,
+    FlightMode,
+    ForceSensor,
+    JointActuators,
+    LinkLostError,
+)
 from companion.mission import (
     ApproachPhase,
     ArmPhase,
@@ -35,6 +50,7 @@ from companion.mission import (
     ReturnPhase,
     TakeoffPhase,
 )
+from companion.safety import PlatformAction, Reaction
 
 log = logging.getLogger(__name__)
 Triple = tuple[float, float, float]
@@ -83,6 +99,8 @@ class Setpoints:
     touch_force_n: float = 0.3
     touch_speed_m_s: float = 0.01
     touch_travel_m: float = 0.03
+    # joints switched off by the safety supervisor: the arm loop sends them zero torque
+    torque_off_joints: set[int] = field(default_factory=set)
 
     def search_advance(self, t: float) -> float:
         """How far [m] past the assumed wall the tool's target has moved in the search at ``t``."""
@@ -170,6 +188,10 @@ class MissionRunner:
         self._deadline = math.inf
         self._fault: str | None = None
         self.contact_limits: tuple[float, float] = (math.inf, math.inf)  # max force [N], penetration [m]
+        self.reactions: list[Reaction] = []  # every fault the safety supervisor reported
+        self.in_safe_sequence = False
+        self.phase_started_s: dict[str, float] = {}  # first start of each phase type [s]
+        self.command_retry_s = 30.0  # how long the safe sequence retries an unanswered command
 
     # ------------------------------------------------------------------ top level
     async def run(self) -> MissionResult:
@@ -177,6 +199,7 @@ class MissionRunner:
         try:
             for index, phase in enumerate(self.mission.phases):
                 self.setpoints.phase = phase.type
+                self.phase_started_s.setdefault(phase.type, self.clock.now())
                 self.event("phase", f"{index}: {phase.type} started")
                 self._deadline = self.clock.now() + phase.timeout_s
                 try:
@@ -201,15 +224,19 @@ class MissionRunner:
             await self.safe_sequence("stop requested")
         return self.result
 
-    def fault(self, reason: str) -> None:
-        """Called by a loop: the mission stops at its next poll and runs the safe sequence."""
-        if self._fault is None:
+    def fault(self, reason: str | Reaction) -> None:
+        """Called by a loop: the mission stops at its next poll and runs the safe sequence
+        (a reaction arriving during the safe sequence only changes its platform action)."""
+        if isinstance(reason, Reaction):
+            self.reactions.append(reason)
+            reason = f"{reason.fault.value}: {reason.reason}"
+        if self._fault is None and not self.in_safe_sequence:
             self._fault = reason
 
     async def _wait_until(self, condition: Callable[[], bool], period_s: float = 0.02) -> None:
         """Poll ``condition`` on the app's clock until it holds or the phase times out."""
         while not condition():
-            if self._fault is not None:
+            if self._fault is not None and not self.in_safe_sequence:
                 raise MissionAborted(self._fault)
             if self.clock.now() > self._deadline:
                 raise MissionTimeout
@@ -312,6 +339,8 @@ class MissionRunner:
         self.contact_limits = (phase.max_force_n, phase.max_penetration_m)
         search_end = sp.touch_t0 + phase.touch_travel_m / phase.touch_speed_m_s
         await self._wait_until(lambda: sp.touched or self.clock.now() >= search_end)
+        if self._fault is not None:  # a fault reaction stopped the search
+            raise MissionAborted(self._fault)
         if not sp.touched:
             raise MissionAborted(f"no wall within {phase.touch_travel_m * 1e3:g} mm of where it was assumed")
         self.event("contact", f"touched the wall at {sp.wall_x_m:.4f} m")
@@ -341,11 +370,19 @@ class MissionRunner:
     async def _retract(self, joints: Triple, duration_s: float) -> None:
         sp = self.setpoints
         if sp.arm_mode is ArmMode.CONTACT:  # released: back off the wall first
-            sp.release_from_n = 0.0
-            sp.backoff_t0 = self.clock.now()
+            if math.isnan(sp.backoff_t0):  # (a fault reaction starts its own from the arm loop)
+                sp.release_from_n = 0.0
+                sp.backoff_t0 = self.clock.now()
             end = sp.backoff_t0 + sp.backoff_s
             await self._wait_until(lambda: self.clock.now() >= end)
         now = self.clock.now()
+        path = sp.arm_path
+        if sp.arm_mode is ArmMode.JOINT and path is not None and path.end == tuple(joints) and (
+            path.t0 + path.duration > now
+        ):  # already on its way there (a quick retract the arm loop started): let it finish
+            end = path.t0 + path.duration
+            await self._wait_until(lambda: self.clock.now() >= end)
+            return
         sp.arm_path = QuinticSegment(now, duration_s, self.obs.q_level, joints)
         sp.arm_mode = ArmMode.JOINT
         sp.force_profile = None
@@ -366,29 +403,113 @@ class MissionRunner:
 
     # ------------------------------------------------------------------ safety
     async def safe_sequence(self, reason: str) -> None:
-        """Force to zero, retract, then hold or land (each step bounded in time)."""
+        """Force to zero, retract, then the platform action (each step bounded in time).
+
+        Without a fault reaction (a stop request, a timeout) the force ramps down over
+        ``stop_release_s`` and the platform gets ``on_stop``; after a reaction the arm loop
+        has already taken the force off and the platform gets the reaction's action.
+        """
+        self.in_safe_sequence = True
         self._deadline = math.inf
         self._fault = None
+        # the platform step runs once the arm is retracted, or at once (while the arm
+        # retracts) when a reaction hands the platform over
+        arm_done = asyncio.Event()
+        platform = asyncio.ensure_future(self._platform_when_due(arm_done))
         try:
-            if self.setpoints.arm_mode is ArmMode.CONTACT:
+            await self._safe_arm(reason, arm_done)
+            await platform
+        except (DriverError, MissionTimeout) as err:
+            self.event("safe", f"safe sequence platform step failed: {err}")
+        finally:
+            platform.cancel()  # done by now, unless the sequence itself was cancelled
+
+    async def _safe_arm(self, reason: str, arm_done: asyncio.Event) -> None:
+        """The arm part of the safe sequence; ``arm_done`` set at its end, whatever happens."""
+        sp = self.setpoints
+        try:
+            if sp.arm_mode is ArmMode.CONTACT and math.isnan(sp.backoff_t0):
                 self.event("safe", f"{reason}: force to zero over {self.stop_release_s:g} s")
                 await self._release(self.stop_release_s)
-            if self.setpoints.arm_mode is ArmMode.JOINT:
+            elif sp.arm_mode is ArmMode.CONTACT:
+                self.event("safe", f"{reason}: force to zero in {sp.release_s * 1e3:.0f} ms, tool "
+                                   f"{sp.backoff_m * 1e3:.0f} mm off the wall in {sp.backoff_s:g} s")
+            if sp.arm_mode in (ArmMode.CONTACT, ArmMode.JOINT):
                 self.event("safe", f"retract the arm over {self.stop_retract_s:g} s")
                 await self._retract(self.stow, self.stop_retract_s)
-            status = self.autopilot.status()
-            if status.armed and self.on_stop == "land":
-                self.event("safe", "land")
-                self.setpoints.platform_active = False
-                await self.autopilot.set_mode(FlightMode.LAND)
-                self._deadline = self.clock.now() + 30.0
-                await self._wait_until(lambda: not self.autopilot.status().armed, 0.05)
-            elif status.armed:
-                self.event("safe", "hold position")
-                self.setpoints.platform_active = False
-                await self.autopilot.set_mode(FlightMode.HOLD)
         except (DriverError, MissionTimeout) as err:
-            self.event("safe", f"safe sequence step failed: {err}")
+            self.event("safe", f"safe sequence arm step failed: {err}")
+        finally:
+            arm_done.set()
+
+    async def _platform_when_due(self, arm_done: asyncio.Event) -> None:
+        """The platform step once the arm is done, or as soon as a reaction hands it over."""
+        await self._wait_until(lambda: arm_done.is_set() or any(r.stop_platform for r in self.reactions))
+        await self._safe_platform()
+
+    def platform_plan(self) -> tuple[PlatformAction, float]:
+        """The platform action of the reactions so far and the time [s] to start it:
+        a pilot takeover wins, then land, then hold; none: ``on_stop`` at once."""
+        if not self.reactions:
+            return PlatformAction(self.on_stop), -math.inf
+        rank = (PlatformAction.PILOT, PlatformAction.LAND, PlatformAction.HOLD, PlatformAction.ON_STOP)
+        action = min((r.platform for r in self.reactions), key=rank.index)
+        if action is PlatformAction.ON_STOP:
+            action = PlatformAction(self.on_stop)
+        start = max(r.t_s + r.platform_after_s for r in self.reactions)
+        return action, start
+
+    async def _safe_platform(self) -> None:
+        """The platform step of the safe sequence: leave it to the pilot, or land or hold.
+
+        After a link loss the autopilot is asked to hold at once (retried while the link is
+        down) and the reaction's action follows at its time."""
+        sp = self.setpoints
+        action, start = self.platform_plan()
+        if action is PlatformAction.PILOT:
+            sp.platform_active = False
+            self.event("safe", "platform left to the pilot: no more commands to the autopilot")
+            return
+        if not self.autopilot.status().armed:
+            return
+        if self.clock.now() < start:
+            sp.platform_active = False
+            self.event("safe", f"hold now, {action.value} at {start:.2f} s")
+            await self._command_mode(FlightMode.HOLD, start)
+            await self._wait_until(
+                lambda: self.clock.now() >= start or self.platform_plan()[0] is PlatformAction.PILOT)
+            await self._safe_platform()  # the plan as it is now (a later fault may have changed it)
+            return
+        mode = FlightMode.LAND if action is PlatformAction.LAND else FlightMode.HOLD
+        self.event("safe", "land" if mode is FlightMode.LAND else "hold position")
+        sp.platform_active = False
+        if not await self._command_mode(mode, self.clock.now() + self.command_retry_s):
+            raise CommandTimeoutError(f"{mode.value}: no answer for {self.command_retry_s:g} s")
+        if mode is FlightMode.LAND:
+            landed_by = self.clock.now() + 30.0
+            while self.autopilot.status().armed:
+                if self.clock.now() > landed_by:
+                    raise MissionTimeout
+                await self.clock.sleep(0.05)
+
+    async def _command_mode(self, mode: FlightMode, until_s: float) -> bool:
+        """Ask for ``mode``, retrying every 0.1 s while the link does not carry it, until
+        ``until_s`` [s]; True once accepted."""
+        retries = 0
+        while True:
+            try:
+                await self.autopilot.set_mode(mode)
+            except (CommandTimeoutError, LinkLostError) as err:
+                if retries == 0:
+                    self.event("safe", f"{mode.value}: {err}; retrying")
+                retries += 1
+                if self.clock.now() >= until_s:
+                    return False
+                await self.clock.sleep(0.1)
+                continue
+            if retries:
+                self.event("safe", f"{mode.value} accepted after {retries} retries")
+            return True
 
 
 class MissionTimeout(Exception):

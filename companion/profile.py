@@ -265,6 +265,8 @@ class EstimationCfg(Strict):
     autopilot_attitude_wn_rad_s: Vec3 | None = _f(
         None, unit="rad/s", doc="attitude mode: natural frequency of the autopilot's attitude loop per axis")
     autopilot_attitude_zeta: float = _f(0.85, unit="-", gt=0.0, le=2.0, doc="its damping")
+    joint_command_delay_ticks: int = _f(
+        0, unit="arm periods", ge=0, le=1, doc="joint commands act this many periods late: predict across it")
     contact_wall_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=400.0,
                                           doc="wall distance from the tool's contact below this (0 = off)")
     contact_wall_min_force_n: float = _f(0.5, unit="N", ge=0.0, le=50.0, doc="contact threshold for it")

@@ -308,6 +308,10 @@ class JointActuators(Protocol):
 
     def latest(self) -> JointSample | None: ...
 
+    def reply_age_s(self, joint_index: int) -> float:
+        """Age [s, on the backend's clock] of one joint's newest reply (inf before the first)."""
+        ...
+
     def health(self) -> DeviceHealth: ...
 
 

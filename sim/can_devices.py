@@ -103,6 +103,13 @@ class _Threaded:
             except Exception:  # an emulator thread must survive anything
                 log.exception("%s thread error", type(self).__name__)
 
+    def service(self, now: float) -> None:
+        """Lockstep use (no thread): handle every frame waiting on the bus, then
+        :meth:`poll` at ``now`` [s] (the caller's clock, e.g. the simulated world's)."""
+        while (msg := self._bus.recv(timeout=0.0)) is not None:
+            self.handle(msg)
+        self.poll(now)
+
     def start(self) -> None:
         """Answer frames on a background thread until :meth:`stop`."""
         if self._thread is None:
@@ -181,6 +188,11 @@ class MitServoEmulator(_Threaded):
         """Set the temperature [°C] a servo reports."""
         with self._lock:
             self.temperature_c[joint_index] = temperature_c
+
+    def set_silent(self, joint_index: int, silent: bool = True) -> None:
+        """Make a servo stop answering (it still applies the commands it receives)."""
+        with self._lock:
+            self.silent[joint_index] = silent
 
     def drop_replies(self, joint_index: int, count: int) -> None:
         """Let a servo swallow its next ``count`` replies."""

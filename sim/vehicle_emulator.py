@@ -25,7 +25,9 @@ Presents as (system 1, component 1):
 
 Time: ``step(dt_s)`` advances simulation time (physics at ``physics_hz``) and sends what is
 due; with ``realtime=True`` ``start()`` also runs a task calling it against the wall clock.
-Faults: ``go_silent(duration_s)`` (send nothing), ``drop_probability`` (outgoing),
+Faults: ``go_silent(duration_s)`` (send nothing), ``lose_link(duration_s)`` (send and
+receive nothing), ``stop_telemetry(duration_s)`` (no state messages), ``pilot_takeover(mode)``,
+``battery_v`` (the voltage SYS_STATUS reports), ``drop_probability`` (outgoing),
 ``send_raw(bytes)`` (garbage to every peer).
 """
 
@@ -201,6 +203,8 @@ class VehicleEmulator:
         self._next_due: dict[int, float] = {}
         self._next_hb = 0.0
         self._silent_until = -math.inf
+        self._deaf_until = -math.inf
+        self._no_telemetry_until = -math.inf
         self._t0 = float(plant.t_s)
         self._peers: dict[tuple[str, int], float] = {}
         self._transport: asyncio.DatagramTransport | None = None
@@ -276,6 +280,21 @@ class VehicleEmulator:
     @property
     def silent(self) -> bool:
         return self.sim_time_s < self._silent_until
+
+    def lose_link(self, duration_s: float) -> None:
+        """The radio link is gone for ``duration_s`` of simulation time [s]: nothing is sent
+        and everything received is lost (setpoints too, so the offboard-loss failsafe runs)."""
+        self.go_silent(duration_s)
+        self._deaf_until = self.sim_time_s + duration_s
+
+    def stop_telemetry(self, duration_s: float) -> None:
+        """Send no vehicle state (attitude, position, system status) for ``duration_s`` [s];
+        heartbeats and status texts go on."""
+        self._no_telemetry_until = self.sim_time_s + duration_s
+
+    def pilot_takeover(self, mode: FlightMode = FlightMode.MANUAL) -> None:
+        """The pilot flips the mode switch: the autopilot leaves offboard for ``mode``."""
+        self.fc.set_mode(mode)
 
     def send_raw(self, data: bytes) -> None:
         """Send raw bytes (garbage, truncated frames) to every peer."""
@@ -365,6 +384,8 @@ class VehicleEmulator:
         return pos, vel, att, rate
 
     def _send_stream(self, msg_id: int) -> None:
+        if self.sim_time_s < self._no_telemetry_until:
+            return
         mav = self._mav
         tb = self._time_boot_ms()
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
@@ -399,6 +420,9 @@ class VehicleEmulator:
 
     def receive_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         """Handle one received datagram from ``addr`` (never raises)."""
+        if self.sim_time_s < self._deaf_until:
+            self._count("lost_link_down")
+            return
         self._peers[addr] = time.monotonic()
         mav = self._mav
         try:

@@ -12,6 +12,9 @@ It owns
   dropped joint, and after ``servo_command_timeout_s`` without a command (the firmware's
   CAN timeout, 0.1 s by default);
 * the sensor models (pose, joint encoders, force sensor), sampled once per physics step;
+* fault hooks (used by ``companion.fault_injection``): a frozen or NaN force sensor, a
+  dropped joint, servo error codes and temperatures, the autopilot link and battery
+  voltage (read by the sim autopilot), the wall's position, an external wrench;
 * the simulation clock ``t_s`` [s] (the plant's clock).
 
 Time: nothing here runs by itself. Whoever owns the clock calls :meth:`SimWorld.step`
@@ -40,6 +43,7 @@ Imports: numpy, stdlib and companion.sim only (never the controllers).
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 import threading
 import time
@@ -248,6 +252,10 @@ class SimWorld:
         self.dropped_joints: set[int] = set()
         # Faults and loads.
         self._force_frozen_until = -math.inf
+        self.force_reads_nan = False
+        self.autopilot_link_up = True  # heartbeat, telemetry and commands get through
+        self.autopilot_telemetry_up = True  # vehicle state messages get through
+        self.battery_v = 16.4  # what the autopilot reports [V] (4S pack)
         self.sensor_load: tuple[float, ...] = (0.0,) * 6
         self.ext_force_world_n: Vec3 = (0.0, 0.0, 0.0)
         self.ext_torque_body_nm: Vec3 = (0.0, 0.0, 0.0)
@@ -390,6 +398,29 @@ class SimWorld:
         streaming the frozen value: use the emulator's own hooks for wire faults)."""
         self._force_frozen_until = self.t_s + float(duration_s)
 
+    def set_force_nan(self, nan: bool = True) -> None:
+        """The force sensor reports NaN for the normal force while ``nan`` is set."""
+        self.force_reads_nan = bool(nan)
+
+    def set_autopilot_link(self, up: bool = True, telemetry_up: bool = True) -> None:
+        """Cut or restore the link to the simulated autopilot: ``up`` False loses
+        everything (heartbeat, telemetry, setpoints, commands); ``telemetry_up`` False loses
+        the vehicle state messages only. Read by :class:`~companion.sim.backends.SimAutopilot`."""
+        self.autopilot_link_up = bool(up)
+        self.autopilot_telemetry_up = bool(telemetry_up)
+
+    def set_battery_voltage(self, volts: float) -> None:
+        """The battery voltage the autopilot reports [V]."""
+        self.battery_v = float(volts)
+
+    def move_wall(self, x_wall_m: float) -> None:
+        """Move the wall plane to x = ``x_wall_m`` [m] (world), e.g. a surge or a give."""
+        with self._lock:
+            wall = self.plant.wall
+            if wall is None:
+                raise ValueError("the world has no wall")
+            self.plant.wall = dataclasses.replace(wall, x_wall_m=float(x_wall_m))
+
     def drop_joint(self, index: int, dropped: bool = True) -> None:
         """Joint ``index`` stops answering (its reading freezes) and applies no torque."""
         with self._lock:
@@ -487,5 +518,7 @@ class SimWorld:
     def _measure_force(self) -> ForceMeasurement:
         w = self.contact_wrench()
         fx = self.force_model.measure(self.t_s, w[0])
+        if self.force_reads_nan:
+            fx = math.nan
         self._force_seq += 1
         return ForceMeasurement(self.t_s, self._force_seq, (fx, w[1], w[2]), (w[3], w[4], w[5]))

@@ -85,3 +85,25 @@ def test_an_impossible_mission_order_is_refused(tmp_path: Path, capsys: pytest.C
         main(["--sim", "--speed", "100", "--quiet", "--mission", str(bad), "--out", str(tmp_path / "o")]) == 2
     )
     assert "phases[0] (takeoff): needs an arm phase first" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--wire"], "platform.output_mode"),  # MAVLink takes attitude + thrust only
+        (["--speed", "inf", "--out", "FILE"], "is not a folder"),
+        (["--speed", "inf", "--out", "/proc/no-such-dir/run"], "cannot write the flight log"),
+    ],
+)
+def test_a_flight_that_cannot_run_is_refused_before_anything_opens(
+    argv: list[str], message: str, tmp_path: Path, capsys
+) -> None:
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    argv = [str(a_file) if a == "FILE" else a for a in argv]
+    if "--out" not in argv:
+        argv += ["--out", str(tmp_path / "run")]
+    assert main(["--sim", "--quiet", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "run").exists()

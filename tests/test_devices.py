@@ -59,7 +59,43 @@ def test_the_wire_mode_builds_the_real_drivers_against_the_emulators() -> None:
     assert type(devices.autopilot).__name__ == "MavlinkAutopilot"
     assert type(devices.joints).__name__ == "CanJointActuators"
     assert type(devices.force_sensor).__name__ == "CanForceSensor"
-    assert len(devices.start) == 3 and len(devices.stop) == 3
+    assert len(devices.start) == 1 and len(devices.stop) == 3  # CAN emulators: no threads
+
+
+def test_the_wire_mode_steps_the_can_emulators_with_the_world() -> None:
+    """A torque command is taken by the servo at the end of the next physics step (and acts
+    from the one after, as in-process), and its reply is handed over at the next read of the
+    polled link (no receive thread in between)."""
+
+    async def main() -> None:
+        devices = build_devices(load_app_profile(None, ["platform.output_mode=attitude"]), wire=True)
+        assert devices.physics_step is not None and devices.world is not None
+        try:
+            for dev in (devices.joints, devices.force_sensor):
+                await dev.open()
+            enable = asyncio.ensure_future(devices.joints.enable())
+            for _ in range(50):  # ENTER_MOTOR_MODE is answered on the physics steps
+                devices.physics_step(0.001)
+                await asyncio.sleep(0)
+                if enable.done():
+                    break
+            await enable
+            t_before = devices.world.t_s
+            devices.joints.send_torques(JointTorqueCommand(t_before, (0.5, 0.0, 0.0)))
+            before = devices.joints.latest()
+            devices.physics_step(0.001)
+            after = devices.joints.latest()
+            assert before is not None and after is not None and after.seq > before.seq
+            devices.physics_step(0.001)  # the servo took the command at the end of the last step
+            assert devices.world.applied_joint_torque_nm[0] == pytest.approx(0.5, abs=0.01)
+            assert devices.force_sensor.latest() is not None
+        finally:
+            for dev in (devices.joints, devices.force_sensor):
+                await dev.close()
+            for stop in devices.stop:
+                await stop()
+
+    asyncio.run(main())
 
 
 def test_a_mavlink_autopilot_needs_the_attitude_output_mode() -> None:
@@ -71,4 +107,6 @@ def test_a_mavlink_autopilot_needs_the_attitude_output_mode() -> None:
 def test_a_can_device_profile_names_its_fields() -> None:
     with pytest.raises(ProfileError) as err:
         load_app_profile(None, ["devices.joints.backend=can"])
-    assert "devices.joints.can.servos" in str(err.value)
+    # the YAML path, without pydantic's union tag ("devices.joints.can.servos")
+    assert "devices.joints.servos: Field required" in str(err.value)
+    assert "exactly 3 items" in str(err.value)

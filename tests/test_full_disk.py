@@ -220,8 +220,6 @@ def test_the_app_flies_its_mission_with_the_log_on_a_full_disk(tmp_path: Path) -
 
 
 @needs_tmpfs
-@pytest.mark.xfail(strict=True, reason="app.py writes summary.json unguarded: ENOSPC escapes after "
-                   "the flight (exit 1, traceback); reported to the lead")
 def test_the_cli_exits_cleanly_when_the_disk_is_full(tmp_path: Path) -> None:
     mission = tmp_path / "hop.yaml"
     mission.write_text(HOP)

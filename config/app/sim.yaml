@@ -15,11 +15,24 @@ devices:
   autopilot: {backend: sim}
   joints: {backend: sim}
   force_sensor: {backend: sim}
+safety:                      # companion.safety; every field: app_profile.SafetyCfg
+  telemetry_timeout_s: 0.02  # the sim autopilot's state comes every physics step (1 kHz)
+  battery_min_v: 14.0        # 4S pack
+  geofence: {min_m: [-1.0, -1.0, -0.5], max_m: [2.5, 1.0, 4.0]}
 sim:
   physics_rate_hz: 1000.0
   start_position_m: [0.0, 0.0, 0.0]
   wall_x_m: 1.7479           # goto x (1.0) + the approach target's x (0.7479)
   seed: 1
+  # PX4 COM_OF_LOSS_T: how long the autopilot flies the last setpoint after the stream
+  # stops. In contact 1 s (PX4's default) of the last thrust and torques is enough to flip
+  # the vehicle after a link loss: set it short for contact work (docs/onboard.md)
+  offboard_loss_timeout_s: 0.1
+  # the arm's servos as an MIT CAN bus at 1 kHz has them: a torque command acts from the
+  # next exchange, one period late (the controllers predict across it: estimation below)
+  joint_command_delay_ticks: 1
+estimation:
+  joint_command_delay_ticks: 1
 # Realistic sensors (noise, bias, quantisation, delay) and the controller-side latency
 # compensation they need, from ../realistic.yaml. For ideal sensors set both
 # `sensors.enabled=false` and `estimation.enabled=false`: the predictor would otherwise

@@ -1,0 +1,139 @@
+"""The fault matrix end to end: every fault kind in simulation reaches its safe state in
+time, nothing raises, the log is intact (``companion scenario faults``, about 40 s on two
+processes). Plus one ``--fault`` flight through the command line and a signal during the
+safe sequence."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import json
+import signal
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.app import App, AppOptions
+from companion.app_profile import load_app_profile
+from companion.cli import main
+from companion.fault_matrix import MATRIX, _log_problems, run_row
+from companion.mission import load_mission
+from companion.recorder import read_log
+
+ROW_FIELDS = {"fault", "reaction", "time_to_safe_s", "deadline_s", "force_peak_n", "log_intact", "ok"}
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, list[dict[str, Any]], Path]:
+    out = tmp_path_factory.mktemp("faults")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        code = main(["scenario", "faults", "--out", str(out), "--jobs", "2", "--quiet"])
+    rows = json.loads((out / "faults.json").read_text())
+    return code, printed.getvalue(), rows, out
+
+
+Matrix = tuple[int, str, list[dict[str, Any]], Path]
+
+
+def test_the_matrix_command_prints_the_table_and_exits_0(matrix: Matrix) -> None:
+    code, printed, rows, _ = matrix
+    assert code == 0, printed
+    header = printed.splitlines()[0].split()
+    assert header[:2] == ["fault", "reaction"] and "deadline" in header and "ok" in header
+    assert f"{len(MATRIX)} of {len(MATRIX)} faults ok" in printed
+    assert [r["fault"] for r in rows] == list(MATRIX)
+
+
+@pytest.mark.parametrize("kind", list(MATRIX))
+def test_every_fault_reaches_its_safe_state_in_time(
+    kind: str, matrix: Matrix
+) -> None:
+    _, _, rows, out = matrix
+    row = next(r for r in rows if r["fault"] == kind)
+    assert set(row) >= ROW_FIELDS
+    assert row["ok"], row["problems"]
+    assert row["detected"] == MATRIX[kind][1].value
+    assert 0.0 <= row["time_to_safe_s"] <= row["deadline_s"]
+    assert row["log_intact"] is True and row["force_peak_n"] > 0.0
+    summary = json.loads((out / kind / "summary.json").read_text())
+    assert summary["faults_injected"][0]["kind"] == kind
+    assert summary["reactions"][0]["fault"] == row["detected"]
+    assert summary["aborted_reason"].startswith(row["detected"])
+
+
+def test_the_matrix_reports_a_missed_deadline_and_a_broken_log(matrix: Matrix, tmp_path: Path) -> None:
+    row = run_row("contact_force", tmp_path / "tight",
+                  ["safety.force_to_zero_s=0.003", "safety.force_ramp_s=0.003"])
+    assert not row.ok and "deadline 5.0 ms" in row.problems and row.log_intact
+    out = matrix[3]
+    reaction_t = json.loads((out / "force_nan" / "summary.json").read_text())["reactions"][0]["t_s"]
+    cut = tmp_path / "cut.mcap"
+    data = (out / "force_nan" / "flight.mcap").read_bytes()
+    cut.write_bytes(data[: len(data) // 3])  # a writer killed early in the flight
+    problems = _log_problems(cut, {"log_health": {}}, reaction_t, "force_nan")
+    assert "log: no summary section (not closed cleanly)" in problems
+    assert "log: no arm records after the reaction" in problems
+
+
+def test_a_fault_from_the_command_line_ends_in_the_safe_sequence(tmp_path: Path) -> None:
+    out = tmp_path / "flight"
+    code = main(["--sim", "--speed", "inf", "--quiet", "--mission", "fault-matrix", "--out", str(out),
+                 "--set", "app.on_stop=hold", "--fault", "servo_over_temperature@contact+1.5,joint=2"])
+    assert code == 1  # the mission did not complete: it was aborted into its safe sequence
+    summary = json.loads((out / "summary.json").read_text())
+    injected = summary["faults_injected"][0]["text"]
+    assert injected == "servo_over_temperature joint=2 temperature_c=95.0 to the end"
+    (reaction,) = summary["reactions"]
+    assert reaction["fault"] == "servo" and reaction["joint"] == 2
+    assert "joint 2 at 95 °C" in reaction["reason"]
+    events = read_log(out / "flight.mcap")["/events"]
+    kinds = list(events["kind"])
+    assert kinds.index("fault_injected") < kinds.index("fault") < kinds.index("reaction")
+    assert any("retract the arm" in str(t) for t in events["text"])
+    arm = read_log(out / "flight.mcap")["/arm"]
+    after = arm["t_s"] > reaction["t_s"]
+    assert after.any() and (arm["tau3"][after] == 0.0).all()  # joint 2 torque off from then on
+
+
+def test_an_arm_law_that_keeps_failing_leaves_the_arm_limp_and_the_vehicle_to_the_autopilot(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "flight"
+    code = main(["--sim", "--speed", "inf", "--quiet", "--mission", "fault-matrix", "--out", str(out),
+                 "--set", "app.on_stop=hold", "--fault", "controller_nan@contact+1.5:0.2"])
+    assert code == 1
+    first, limp = json.loads((out / "summary.json").read_text())["reactions"]
+    assert first["fault"] == limp["fault"] == "controller"
+    assert limp["reaction"] == "torque off on every joint; stop commanding the platform; hold"
+    assert 0.010 < limp["t_s"] - first["t_s"] <= 0.012  # safety.controller_fault_hold_s, one tick late
+    log = read_log(out / "flight.mcap")
+    arm, truth = log["/arm"], log["/sim/truth"]
+    off = arm["t_s"] > limp["t_s"]
+    assert off.any() and all((arm[f"tau{i}"][off] == 0.0).all() for i in (1, 2, 3))
+    after = truth["t_s"] > limp["t_s"] + 0.05
+    assert truth["force_n"][after].max() < 0.5  # a limp arm does not press
+    assert abs(truth["pitch"][after]).max() < 0.3  # the autopilot's hold keeps the vehicle upright
+
+
+def test_a_signal_during_the_safe_sequence_does_not_cancel_it(tmp_path: Path) -> None:
+    profile = load_app_profile(None)
+    options = AppOptions(speed=float("inf"), out_dir=tmp_path, status=False)
+    app = App(profile, load_mission("fault-matrix"), options)
+
+    loop = asyncio.new_event_loop()
+    try:
+        mission: asyncio.Future[None] = loop.create_future()
+        app.runner.in_safe_sequence = True
+        app._on_signal(mission, signal.SIGTERM)
+        assert not mission.cancelled()
+        app.runner.in_safe_sequence = False
+        app._on_signal(mission, signal.SIGTERM)
+        assert mission.cancelled()
+    finally:
+        loop.close()
+        app.recorder.close()
+    texts = list(read_log(tmp_path / "flight.mcap")["/events"]["text"])
+    assert texts == ["SIGTERM: the safe sequence is running; carrying on", "SIGTERM: stopping"]
