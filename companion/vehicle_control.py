@@ -28,8 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from companion.control.arm_controller import ArmCommand, ArmController, ArmMeasurement, ArmReference, ArmSpace
 from companion.control.impedance import ImpedanceOuterLoop
 from companion.control.platform_controller import (
@@ -235,7 +233,7 @@ class VehicleController:
         jx = self.arm.kinematics.jacobian(ql)[0]
         tau = self.last_arm_torque  # sent last period: it acts during the coming one
         rhs = [tau[i] - bias[i] - jx[i] * force_n for i in range(3)]
-        qdd = np.linalg.solve(model.mass_matrix(ql), np.asarray(rhs))
+        qdd = model.solve_mass_matrix3(ql, rhs)
         # integrated in the level frame (the links' motion there does not see the body's
         # rotation, only the motors' torques), returned relative to this pose's pitch
         h = 0.5 * dt * dt

@@ -130,6 +130,34 @@ class ArmModel:
             + m02 * (c02 * a0 - s02 * v0) + m12 * (c12 * a1 - s12 * v1)
         return f0 + f1 + f2, f1 + f2, f2
 
+    def solve_mass_matrix3(self, q: Sequence[float], rhs: Sequence[float]) -> tuple[float, float, float]:
+        """``B(q)^-1 rhs`` for the three-link arm, in floats (symmetric cofactors): the joint
+        accelerations [rad/s^2] for generalised forces ``rhs`` [N m] (forward dynamics)."""
+        mu, inertia = self.mu, self.inertia
+        # absolute-angle mass matrix: cos(theta_k - theta_l) are cos q2, cos q3, cos(q2 + q3)
+        a00, a11, a22 = mu[0][0] + inertia[0], mu[1][1] + inertia[1], mu[2][2] + inertia[2]
+        a01 = mu[0][1] * math.cos(q[1])
+        a12 = mu[1][2] * math.cos(q[2])
+        a02 = mu[0][2] * math.cos(q[1] + q[2])
+        # B = L^T A L (theta = L q): B_ij sums A_kl over k >= i, l >= j
+        b22 = a22
+        b12 = a12 + a22
+        b02 = a02 + b12
+        b11 = a11 + 2.0 * a12 + a22
+        b01 = a01 + a02 + b11
+        b00 = a00 + b11 + 2.0 * (a01 + a02)
+        k00 = b11 * b22 - b12 * b12
+        k01 = b02 * b12 - b01 * b22
+        k02 = b01 * b12 - b02 * b11
+        k11 = b00 * b22 - b02 * b02
+        k12 = b01 * b02 - b00 * b12
+        k22 = b00 * b11 - b01 * b01
+        inv_det = 1.0 / (b00 * k00 + b01 * k01 + b02 * k02)
+        r0, r1, r2 = rhs[0], rhs[1], rhs[2]
+        return ((k00 * r0 + k01 * r1 + k02 * r2) * inv_det,
+                (k01 * r0 + k11 * r1 + k12 * r2) * inv_det,
+                (k02 * r0 + k12 * r1 + k22 * r2) * inv_det)
+
     def mass_matrix(self, q: Sequence[float]) -> np.ndarray:
         """``B(q)`` [kg m^2] as a numpy array (tests, analysis)."""
         th = absolute_angles(q)
