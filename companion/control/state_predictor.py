@@ -29,11 +29,10 @@ the body, which jiggles against the arm whenever the arm accelerates (0.7 kg of 
 1.6 kg body). Given ``body_to_com`` (world vector from the body's centre to the vehicle's
 centre of mass [m], from the encoders and the attitude, see :func:`arm_com_offset`) and its
 rate [m/s], the filter and the forward integration run on the vehicle CoM (for which the
-thrust model is right), and the estimate returns the body position and velocity now plus
-the CoM velocity (``com_velocity_m_s``): the platform's translation loops, whose model is
-the whole vehicle, should damp the CoM velocity, not the body's jiggle (with a 5 ms old
-body velocity they otherwise chase it and the contact force runs away). The estimate's
-``translation_velocity_m_s`` is for them: the body velocity below
+thrust model is right), and the estimate returns the body position and velocity now. The
+platform's translation loops, whose model is the whole vehicle, should damp the CoM
+velocity, not the body's jiggle (with a 5 ms old body velocity they otherwise chase it and
+the contact force runs away): the estimate's ``translation_velocity_m_s`` is for them, the body velocity below
 ``translation_offset_bandwidth_hz``, the CoM velocity above. Above it the body swings about
 the CoM whenever its pitch rate changes, and a torque step changes the predicted pitch rate
 by ``alpha * latency`` at once; fed back through the x loop, that closes a loop at the
@@ -71,13 +70,13 @@ class PredictorConfig:
 
 @dataclass(frozen=True, slots=True)
 class PoseEstimate:
-    """Predicted current position [m], velocity [m/s], Euler angles [rad], Euler rates [rad/s]."""
+    """Predicted current position [m], velocity [m/s], Euler angles [rad], Euler rates [rad/s];
+    ``translation_velocity_m_s`` [m/s] for the translation loops (module docstring)."""
 
     position_m: Triple
     velocity_m_s: Triple
     attitude_rad: Triple
     euler_rate_rad_s: Triple
-    com_velocity_m_s: Triple = (0.0, 0.0, 0.0)
     translation_velocity_m_s: Triple = (0.0, 0.0, 0.0)
 
 
@@ -207,19 +206,10 @@ class PosePredictor:
         self.last = PoseEstimate(
             (pos[0] - off[0], pos[1] - off[1], pos[2] - off[2]),
             (vel[0] - offd[0], vel[1] - offd[1], vel[2] - offd[2]),
-            self._attitude, self._rate, (vel[0], vel[1], vel[2]),
+            self._attitude, self._rate,
             (vel[0] - lp[0], vel[1] - lp[1], vel[2] - lp[2]),
         )
         return self.last
-
-    def update(
-        self, dt: float, position_m: Triple, velocity_m_s: Triple, attitude_rad: Triple,
-        euler_rate_rad_s: Triple, thrust_n: float, torque_nm: Triple, contact_force_n: float = 0.0,
-        body_to_com_m: Triple = (0.0, 0.0, 0.0), body_to_com_rate_m_s: Triple = (0.0, 0.0, 0.0),
-    ) -> PoseEstimate:
-        """Both halves of a tick with a known CoM offset (see :meth:`predict_attitude`)."""
-        self.predict_attitude(dt, attitude_rad, euler_rate_rad_s, thrust_n, torque_nm, contact_force_n)
-        return self.update_position(position_m, velocity_m_s, body_to_com_m, body_to_com_rate_m_s)
 
 
 def arm_com_offset(
