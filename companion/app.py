@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 
 from companion.app_profile import AppProfile, CanJointsDevice
 from companion.control.platform_controller import OutputMode, PlatformReference
+from companion.control.state_predictor import SampleAge
 from companion.control.trajectory import QuinticSegment
 from companion.control.variants import ControllerVariant
 from companion.control.wall_estimator import PenetrationMonitor, WallPositionEstimator
@@ -138,7 +139,7 @@ class App:
             VirtualClock() if self.virtual or self.sim_time else RealClock()
         )
         variant = ControllerVariant(profile.app.controller)
-        self.control = builders.build_vehicle_controller(profile, variant)
+        self.control = builders.build_vehicle_controller(profile, variant, self.devices.telemetry_transport_s)
         arm = self.control.arm
         imp = profile.arm.impedance
         self.wall_estimator = WallPositionEstimator(
@@ -183,6 +184,9 @@ class App:
         self._force_valid = True  # False once the supervisor found the force reading unusable
         self._loops_failed = False
         self._last_arm_t = math.nan  # the last arm tick [s]
+        # the autopilot streams attitude and position slower than the arm loop runs
+        self._attitude_age = SampleAge()
+        self._position_age = SampleAge()
         self._quick_retract_at = math.inf  # when the arm loop starts a quick retract [s]
         self._arm_overruns_seen = 0
         self._arm_missed_in_a_row = 0  # arm periods missed by consecutive overrunning ticks
@@ -322,7 +326,11 @@ class App:
         # the time since the last tick [s]: longer than a period after missed ticks
         dt = period if math.isnan(self._last_arm_t) else min(max(t - self._last_arm_t, period), 10.0 * period)
         self._last_arm_t = t
-        pose = vc.estimate(dt, measured, q_live, qd_live, thrust, torque, pushing)
+        vs = d.autopilot.latest_state()
+        assert vs is not None  # measured is its pose
+        attitude_age = self._attitude_age.update(vs.attitude_seq if vs.attitude_seq >= 0 else vs.seq, dt)
+        position_age = self._position_age.update(vs.position_seq if vs.position_seq >= 0 else vs.seq, dt)
+        pose = vc.estimate(dt, measured, q_live, qd_live, thrust, torque, pushing, attitude_age, position_age)
         self._pose = pose
         q, qd = vc.predict_joints(period, pose, q, qd, force)  # across the servos' command delay
         q_level, _ = vc.level_joints(pose, q, qd)
@@ -602,7 +610,8 @@ class App:
         if self._truth_counter % 10 == 0:
             plant = world.plant
             pos = plant.position_m
-            self.ch_truth.append(t, plant.contact_force_n, pos[0], pos[1], pos[2], plant.attitude_rad[1])
+            self.ch_truth.append(world.t_s, plant.contact_force_n, pos[0], pos[1], pos[2],
+                                 plant.attitude_rad[1])
 
     def _lockstep_tick(self, t: float) -> None:
         """Physics step, then the arm and platform steps due at this tick (simulation only)."""

@@ -51,6 +51,9 @@ class DeviceSet:
     # the wire emulators standing in for sim devices with --wire ("autopilot", "joints",
     # "force_sensor"), for fault injection
     emulators: dict[str, Any] = field(default_factory=dict)
+    # how much older the autopilot's samples are on arrival than the sensor model makes
+    # them [s]: with --wire the emulator's datagrams are read on the next physics step
+    telemetry_transport_s: float = 0.0
 
 
 def build_world(profile: AppProfile) -> SimWorld:
@@ -158,6 +161,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     start: list[Callable[[], Awaitable[None]]] = []
     stop: list[Callable[[], Awaitable[None]]] = []
     lockstep: list[Any] = []  # wire emulators stepped with the world
+    telemetry_transport_s = 0.0
     physics_step: Callable[[float], None] | None = None if world is None else world.step
 
     autopilot: Autopilot
@@ -179,7 +183,10 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
             realtime=False,
             physics_hz=physics_hz,  # one emulator step per world step: the world's clock
             fc_params=sim_world.flight_controller.params,
+            estimate=lambda: _measured_pose(sim_world),  # the sensor model, as in-process
         )
+        # the datagrams sent in one physics step are read on the next one
+        telemetry_transport_s = 1.0 / physics_hz
         # the emulator's flight controller steps the world; the app's physics loop drives it
         physics_step = emulator.step
         emulators["autopilot"] = emulator
@@ -265,7 +272,8 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
 
     if lockstep:
         physics_step = _with_emulators(physics_step, lockstep, sim_world)
-    return DeviceSet(autopilot, joints, force, world, physics_step, start, stop, description, emulators)
+    return DeviceSet(autopilot, joints, force, world, physics_step, start, stop, description, emulators,
+                     telemetry_transport_s)
 
 
 def _with_emulators(step: Callable[[float], None] | None, emulators: list[Any], world: Any
@@ -280,6 +288,11 @@ def _with_emulators(step: Callable[[float], None] | None, emulators: list[Any], 
             emulator.service(world.t_s)
 
     return step_and_service
+
+
+def _measured_pose(world: Any) -> tuple[Any, Any, Any, Any]:
+    m = world.pose_measurement
+    return m.position_m, m.velocity_m_s, m.attitude_rad, m.body_rate_rad_s
 
 
 def _device_stop(device: Any) -> Callable[[], Awaitable[None]]:

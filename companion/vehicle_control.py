@@ -151,12 +151,14 @@ class VehicleController:
         self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float,
-                 platform_torque_nm: Triple, contact_force_n: float = 0.0) -> Pose:
+                 platform_torque_nm: Triple, contact_force_n: float = 0.0,
+                 attitude_age_s: float = 0.0, position_age_s: float = 0.0) -> Pose:
         """Pose for both controllers from the measured (delayed) ``pose``: call once per arm
         period ``dt`` [s] with the encoders (q [rad], qd [rad/s]), the thrust [N] and the
         platform law's torques [N m] (without the arm-reaction feed-forward) applied
-        during the period that just ended, and the measured contact force [N]. Without a
-        predictor it returns ``pose`` unchanged."""
+        during the period that just ended, the measured contact force [N], and how long ago
+        the pose's attitude and position samples arrived [s] (0: this tick; a stream slower
+        than the arm loop holds them). Without a predictor it returns ``pose`` unchanged."""
         if self.predictor is None:
             self.pose_estimate = pose
             return pose
@@ -166,13 +168,13 @@ class VehicleController:
         else:
             body_torque = self._nominal_torque(platform_torque_nm)
         att, rate = self.predictor.predict_attitude(dt, pose.attitude_rad, pose.euler_rate_rad_s, thrust_n,
-                                                    body_torque, contact_force_n)
+                                                    body_torque, contact_force_n, attitude_age_s)
         pitch, pitch_rate = att[1], rate[1]
         off, off_rate = arm_com_offset(
             (q[0] - pitch, q[1], q[2]), (qd[0] - pitch_rate, qd[1], qd[2]), pitch, pitch_rate, self.mount,
             self.link_masses_kg, self.arm.kinematics.lengths3, self.platform.model.mass_kg,
         )
-        e = self.predictor.update_position(pose.position_m, pose.velocity_m_s, off, off_rate)
+        e = self.predictor.update_position(pose.position_m, pose.velocity_m_s, off, off_rate, position_age_s)
         self.pose_estimate = Pose(e.position_m, e.velocity_m_s, e.attitude_rad, e.euler_rate_rad_s,
                                   e.translation_velocity_m_s)
         return self.pose_estimate

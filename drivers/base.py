@@ -140,7 +140,14 @@ class Flavour(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class VehicleState:
-    """Platform state in the world frame (z up). Units: m, m/s, rad, rad/s."""
+    """Platform state in the world frame (z up). Units: m, m/s, rad, rad/s.
+
+    ``seq`` counts states; ``attitude_seq`` / ``position_seq`` count the samples of each
+    channel (attitude + rates, position + velocity), which an autopilot may stream at its
+    own rates (MAVLink ATTITUDE and LOCAL_POSITION_NED): a consumer faster than the stream
+    sees a channel unchanged for some ticks and can tell how old it is (-1: not counted
+    separately, use ``seq``).
+    """
 
     stamp_s: float
     seq: int
@@ -148,6 +155,8 @@ class VehicleState:
     velocity_m_s: tuple[float, float, float]
     attitude_rad: tuple[float, float, float]  # roll, pitch, yaw
     body_rate_rad_s: tuple[float, float, float]
+    attitude_seq: int = -1
+    position_seq: int = -1
 
 
 @dataclass(frozen=True, slots=True)

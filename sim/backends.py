@@ -92,7 +92,7 @@ class SimAutopilot(AsyncDevice):
             m = w.pose_measurement
             if self._state is None or self._state.seq != m.seq:
                 self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
-                                           m.attitude_rad, m.body_rate_rad_s)
+                                           m.attitude_rad, m.body_rate_rad_s, m.seq, m.seq)
         return self._state
 
     def _age_s(self) -> float:

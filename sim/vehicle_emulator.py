@@ -38,7 +38,7 @@ import contextlib
 import math
 import random
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -128,7 +128,11 @@ class VehicleEmulator:
     physics against the wall clock after ``start``. physics_hz: physics/inner-loop rate [Hz].
     hover_thrust_normalised: the vehicle's true hover thrust [-] (thrust map of the wire).
     guid_options: ArduCopter GUID_OPTIONS. signing_key / signing_required: MAVLink 2 signing.
-    fc_params: overrides the flight-controller parameters.
+    fc_params: overrides the flight-controller parameters. estimate: what the autopilot's
+    estimator reports, a callable returning (position [m], velocity [m/s], attitude [rad],
+    body rate [rad/s]) in the world z-up frame (default: the plant's true state; the app's
+    wire mode passes the world's pose sensor model, the same noise and delays the
+    in-process autopilot gives).
     """
 
     def __init__(
@@ -151,11 +155,14 @@ class VehicleEmulator:
         seed: int = 0,
         system_id: int = 1,
         component_id: int = 1,
+        estimate: Callable[[], tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]]
+        | None = None,
     ) -> None:
         if flavour not in ("px4", "ardupilot"):
             raise ValueError(f"flavour must be 'px4' or 'ardupilot', got {flavour!r}")
         self.flavour = flavour
         self.plant = plant
+        self._estimate = estimate
         if fc_params is None:
             fc_params = FlightControllerParams(
                 offboard_loss_timeout_s=1.0 if flavour == "px4" else 3.0,
@@ -371,10 +378,11 @@ class VehicleEmulator:
             mavlink.MAV_TYPE_QUADROTOR, autopilot, base, self.custom_mode(), status))
 
     def _ned_state(self) -> tuple[list[float], list[float], tuple[float, float, float], list[float]]:
-        p = self.plant.position_m
-        v = self.plant.velocity_m_s
-        a = self.plant.attitude_rad
-        w = self.plant.body_rate_rad_s
+        if self._estimate is not None:
+            p, v, a, w = self._estimate()
+        else:
+            p, v, a, w = (self.plant.position_m, self.plant.velocity_m_s, self.plant.attitude_rad,
+                          self.plant.body_rate_rad_s)
         pos = [float(p[0]), -float(p[1]), -float(p[2])]
         vel = [float(v[0]), -float(v[1]), -float(v[2])]
         yaw = -float(a[2])

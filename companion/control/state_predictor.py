@@ -42,6 +42,15 @@ Time steps: call :meth:`PosePredictor.predict_attitude` and then
 :meth:`PosePredictor.update_position` once per control tick with the tick length
 ``dt`` [s] and the commands that were applied during it; the delays are rounded to whole
 ticks.
+
+Held samples: an autopilot streams attitude and position at its own rates (MAVLink
+ATTITUDE / LOCAL_POSITION_NED at 250 Hz against a 1 kHz arm loop), so a sample is reused
+for several ticks. Each call takes the sample's age since it arrived [s] (0 on the tick
+it arrived): the attitude is integrated forward through ``latency + age``, and the
+position filter is corrected only on the tick a sample arrives (with the gains of the
+ticks since the last correction) and otherwise predicts. Forward-integrating a held
+sample as if it were fresh is an error of ``rate * age``: at 250 Hz up to 3 ms of pitch
+rate, a few tenths of a milliradian, several newtons at a stiff wall.
 """
 
 from __future__ import annotations
@@ -66,6 +75,7 @@ class PredictorConfig:
     velocity_bandwidth_hz: float = 0.0
     damping: float = 0.7
     translation_offset_bandwidth_hz: float = 0.0
+    max_sample_age_s: float = 0.02  # a held sample is integrated forward at most this much longer
 
 
 @dataclass(frozen=True, slots=True)
@@ -101,6 +111,7 @@ class PosePredictor:
         self._offset_rate_lp: list[float] | None = None
         self._attitude: Triple = (0.0, 0.0, 0.0)
         self._rate: Triple = (0.0, 0.0, 0.0)
+        self._ticks_since_correction = 0
         self.last: PoseEstimate | None = None
 
     def reset(self) -> None:
@@ -113,20 +124,24 @@ class PosePredictor:
     def _ticks(delay_s: float, dt: float) -> int:
         return max(0, round(delay_s / dt)) if dt > 0.0 else 0
 
+    def _age(self, age_s: float) -> float:
+        return min(max(age_s, 0.0), self.config.max_sample_age_s)
+
     def predict_attitude(
         self, dt: float, attitude_rad: Triple, euler_rate_rad_s: Triple, thrust_n: float,
-        torque_nm: Triple, contact_force_n: float = 0.0,
+        torque_nm: Triple, contact_force_n: float = 0.0, attitude_age_s: float = 0.0,
     ) -> tuple[Triple, Triple]:
         """First half of a tick: store the modelled accelerations of the tick that just ended
         (thrust [N], body torques [N m] without the arm's cancelled reaction, contact force
         on the vehicle along -x [N]) and return the current attitude [rad] and Euler rates
-        [rad/s], the delayed measurement integrated forward. Then call :meth:`update_position`
-        with the CoM offset computed from this attitude (a tick-old pitch rate in the offset
-        rate feeds the arm's jiggle back into the x loop: a 2 Hz body-arm oscillation)."""
+        [rad/s], the delayed measurement (``attitude_age_s`` [s] since it arrived) integrated
+        forward. Then call :meth:`update_position` with the CoM offset computed from this
+        attitude (a tick-old pitch rate in the offset rate feeds the arm's jiggle back into
+        the x loop: a 2 Hz body-arm oscillation)."""
         c = self.config
         self._dt = dt
-        n_att = self._ticks(c.attitude_delay_s, dt)
-        n_pos = self._ticks(c.position_delay_s, dt)
+        n_att = self._ticks(c.attitude_delay_s + self._age(attitude_age_s), dt)
+        n_keep = self._ticks(max(c.attitude_delay_s, c.position_delay_s + dt) + c.max_sample_age_s, dt)
         # the attitude used for the thrust direction is the last estimate (the best guess
         # of the attitude during the tick that just ended)
         att_then = self.last.attitude_rad if self.last is not None else attitude_rad
@@ -137,7 +152,7 @@ class PosePredictor:
         a_lin = (k * ez[0] - contact_force_n / c.mass_kg, k * ez[1], k * ez[2] - c.gravity_m_s2)
         samples = self._samples
         samples.append((dt, alpha, a_lin))
-        while len(samples) > max(n_att, n_pos + 1):
+        while len(samples) > n_keep:
             samples.popleft()
         att = list(attitude_rad)
         rate = list(euler_rate_rad_s)
@@ -154,12 +169,16 @@ class PosePredictor:
     def update_position(
         self, position_m: Triple, velocity_m_s: Triple,
         body_to_com_m: Triple = (0.0, 0.0, 0.0), body_to_com_rate_m_s: Triple = (0.0, 0.0, 0.0),
+        position_age_s: float = 0.0,
     ) -> PoseEstimate:
         """Second half of a tick: the current estimate from the latest (delayed) position
-        [m] and velocity [m/s] and the body-to-CoM offset [m] and rate [m/s] now."""
+        [m] and velocity [m/s], ``position_age_s`` [s] since that sample arrived, and the
+        body-to-CoM offset [m] and rate [m/s] now."""
         c = self.config
         dt = self._dt
         n_pos = self._ticks(c.position_delay_s, dt)
+        fresh = self._ticks(self._age(position_age_s), dt) == 0
+        self._ticks_since_correction += 1
         recent = list(self._samples)
         # position: on the vehicle CoM (measurement + the offset as it was then)
         offsets = self._offsets
@@ -171,23 +190,34 @@ class PosePredictor:
         comd_m = [velocity_m_s[i] + offd_then[i] for i in range(3)]
         # complementary filter at the delayed horizon, then forward
         if self._p is None or c.position_bandwidth_hz <= 0.0:
-            self._p = com_m
-            self._v = comd_m
+            if fresh or self._p is None:
+                self._p = com_m
+                self._v = comd_m
+                self._ticks_since_correction = 0
+            else:  # a held sample without the filter: predict from the last one
+                h, _, a_del = recent[len(recent) - n_pos - 1] if len(recent) > n_pos else recent[0]
+                for i in range(3):
+                    self._p[i] += self._v[i] * h + 0.5 * a_del[i] * h * h
+                    self._v[i] += a_del[i] * h
         else:
             # acceleration of the tick that ended at the delayed horizon
             older = recent[len(recent) - n_pos - 1] if len(recent) > n_pos else recent[0]
             h, _, a_del = older
-            w = 2.0 * math.pi * c.position_bandwidth_hz
-            wv = 2.0 * math.pi * c.velocity_bandwidth_hz
-            l1 = min(1.0, 2.0 * c.damping * w * dt)
-            l2 = w * w * dt
-            lv = min(1.0, wv * dt)
             for i in range(3):
                 self._p[i] += self._v[i] * h + 0.5 * a_del[i] * h * h
                 self._v[i] += a_del[i] * h
-                err = com_m[i] - self._p[i]
-                self._p[i] += l1 * err
-                self._v[i] += l2 * err + lv * (comd_m[i] - self._v[i])
+            if fresh:  # corrected once per sample, with the gains of the ticks it covers
+                span = dt * self._ticks_since_correction
+                self._ticks_since_correction = 0
+                w = 2.0 * math.pi * c.position_bandwidth_hz
+                wv = 2.0 * math.pi * c.velocity_bandwidth_hz
+                l1 = min(1.0, 2.0 * c.damping * w * span)
+                l2 = w * w * span
+                lv = min(1.0, wv * span)
+                for i in range(3):
+                    err = com_m[i] - self._p[i]
+                    self._p[i] += l1 * err
+                    self._v[i] += l2 * err + lv * (comd_m[i] - self._v[i])
         pos = list(self._p)
         vel = list(self._v)
         for h, _, al in recent[len(recent) - n_pos:] if n_pos else ():
@@ -210,6 +240,24 @@ class PosePredictor:
             (vel[0] - lp[0], vel[1] - lp[1], vel[2] - lp[2]),
         )
         return self.last
+
+
+class SampleAge:
+    """How long ago a stream's newest sample arrived [s], from its sample counter: 0 on the
+    tick the counter changes, one tick length more on every tick it does not."""
+
+    def __init__(self) -> None:
+        self._seq: int | None = None
+        self.age_s = 0.0
+
+    def update(self, seq: int, dt: float) -> float:
+        """The age after this tick of length ``dt`` [s] that saw counter value ``seq``."""
+        if seq != self._seq:
+            self._seq = seq
+            self.age_s = 0.0
+        else:
+            self.age_s += dt
+        return self.age_s
 
 
 def arm_com_offset(

@@ -313,6 +313,8 @@ class MavlinkAutopilot(AsyncDevice):
         self._vel = (0.0, 0.0, 0.0)
         self._state: VehicleState | None = None
         self._seq = 0
+        self._att_seq = 0  # ATTITUDE* samples received (VehicleState.attitude_seq)
+        self._pos_seq = 0  # LOCAL_POSITION_NED / ODOMETRY positions received
         self._ack_waiters: dict[int, asyncio.Future[tuple[int, int]]] = {}
         self._param_waiters: dict[str, list[asyncio.Future[float]]] = {}
         self._params: dict[str, float] = {}
@@ -484,6 +486,7 @@ class MavlinkAutopilot(AsyncDevice):
             return
         self._att = frames.euler_frd_to_flu(att)
         self._rate = frames.rate_frd_to_flu(rate)
+        self._att_seq += 1
         self._emit_state()
 
     def _on_attitude_quaternion(self, m: Any) -> None:
@@ -496,6 +499,7 @@ class MavlinkAutopilot(AsyncDevice):
             return
         self._att = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
         self._rate = frames.rate_frd_to_flu(rate)
+        self._att_seq += 1
         self._emit_state()
 
     def _on_local_position(self, m: Any) -> None:
@@ -505,6 +509,7 @@ class MavlinkAutopilot(AsyncDevice):
             return
         self._pos = frames.ned_to_zup(pos)
         self._vel = frames.ned_to_zup(vel)
+        self._pos_seq += 1
         self._emit_state()
 
     def _on_odometry(self, m: Any) -> None:
@@ -530,10 +535,12 @@ class MavlinkAutopilot(AsyncDevice):
         w = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
         if pos is not None:
             self._pos = frames.ned_to_zup(pos)
+            self._pos_seq += 1
         if v_ok:
             self._vel = frames.ned_to_zup(v)
         if q_ok:
             self._att = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
+            self._att_seq += 1
         if all(math.isfinite(c) for c in w):
             self._rate = frames.rate_frd_to_flu(w)
         self._emit_state()
@@ -613,7 +620,8 @@ class MavlinkAutopilot(AsyncDevice):
     def _emit_state(self) -> None:
         if self._att is None or self._pos is None:
             return
-        st = VehicleState(self._clock(), self._seq, self._pos, self._vel, self._att, self._rate)
+        st = VehicleState(self._clock(), self._seq, self._pos, self._vel, self._att, self._rate,
+                          self._att_seq, self._pos_seq)
         self._seq += 1
         self._state = st
         for q in self._tele_queues:
