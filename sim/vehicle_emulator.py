@@ -378,6 +378,10 @@ class VehicleEmulator:
             mavlink.MAV_TYPE_QUADROTOR, autopilot, base, self.custom_mode(), status))
 
     def _ned_state(self) -> tuple[list[float], list[float], tuple[float, float, float], list[float]]:
+        p: Sequence[float] | np.ndarray
+        v: Sequence[float] | np.ndarray
+        a: Sequence[float] | np.ndarray
+        w: Sequence[float] | np.ndarray
         if self._estimate is not None:
             p, v, a, w = self._estimate()
         else:
