@@ -139,7 +139,7 @@ class App:
             VirtualClock() if self.virtual or self.sim_time else RealClock()
         )
         variant = ControllerVariant(profile.app.controller)
-        self.control = builders.build_vehicle_controller(profile, variant, self.devices.telemetry_transport_s)
+        self.control = builders.build_vehicle_controller(profile, variant)
         arm = self.control.arm
         imp = profile.arm.impedance
         self.wall_estimator = WallPositionEstimator(

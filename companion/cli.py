@@ -247,7 +247,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         return _fail([
             "--wire: the autopilot is reached over MAVLink, which takes attitude + thrust only, but "
             f"platform.output_mode is '{profile.platform.output_mode}': "
-            "add --set platform.output_mode=attitude --set platform.rate_hz=250"
+            "use --profile config/app/sim-wire.yaml (attitude mode at 250 Hz, the pose streamed at 250 Hz)"
         ])
     out = getattr(args, "out", None)
     if out is not None and Path(out).exists() and not Path(out).is_dir():

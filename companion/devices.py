@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import socket
+import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,9 +52,6 @@ class DeviceSet:
     # the wire emulators standing in for sim devices with --wire ("autopilot", "joints",
     # "force_sensor"), for fault injection
     emulators: dict[str, Any] = field(default_factory=dict)
-    # how much older the autopilot's samples are on arrival than the sensor model makes
-    # them [s]: with --wire the emulator's datagrams are read on the next physics step
-    telemetry_transport_s: float = 0.0
 
 
 def build_world(profile: AppProfile) -> SimWorld:
@@ -110,7 +108,8 @@ def build_world(profile: AppProfile) -> SimWorld:
 
 
 def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None,
-             message_rates_hz: dict[str, float] | None = None) -> Autopilot:
+             message_rates_hz: dict[str, float] | None = None,
+             clock: Callable[[], float] = time.monotonic) -> Autopilot:
     from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
 
     extra: dict[str, Any] = {} if message_rates_hz is None else {"message_rates_hz": message_rates_hz}
@@ -125,7 +124,7 @@ def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None,
         signing_key_file=device.signing_key_file,
         **extra,
     )
-    autopilot: Autopilot = MavlinkAutopilot(config, field_prefix="devices.autopilot")
+    autopilot: Autopilot = MavlinkAutopilot(config, field_prefix="devices.autopilot", clock=clock)
     return autopilot
 
 
@@ -161,14 +160,20 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     start: list[Callable[[], Awaitable[None]]] = []
     stop: list[Callable[[], Awaitable[None]]] = []
     lockstep: list[Any] = []  # wire emulators stepped with the world
-    telemetry_transport_s = 0.0
+    mavlink_drivers: list[Any] = []  # read right after each physics step
+
+    def world_clock() -> float:
+        """The wire drivers' clock: the world's, as the in-process devices have (a stall of
+        the desk computer stalls the emulators with it and is no sample age)."""
+        return float(sim_world.t_s)
     physics_step: Callable[[float], None] | None = None if world is None else world.step
 
     autopilot: Autopilot
     if isinstance(d.autopilot, SimDevice) and not wire:
         from companion.sim.backends import SimAutopilot
 
-        autopilot = SimAutopilot(sim_world)
+        stream_hz = profile.sensors.pose_stream_hz if profile.sensors.enabled else None
+        autopilot = SimAutopilot(sim_world, stream_hz=stream_hz)
         description["autopilot"] = "sim (in-process)"
     elif isinstance(d.autopilot, SimDevice):
         from companion.sim.vehicle_emulator import VehicleEmulator
@@ -185,20 +190,21 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
             fc_params=sim_world.flight_controller.params,
             estimate=lambda: _measured_pose(sim_world),  # the sensor model, as in-process
         )
-        # the datagrams sent in one physics step are read on the next one
-        telemetry_transport_s = 1.0 / physics_hz
+
         # the emulator's flight controller steps the world; the app's physics loop drives it
-        physics_step = emulator.step
+        physics_step = _mavlink_lockstep(emulator)
         emulators["autopilot"] = emulator
         start.append(emulator.start)
         stop.append(emulator.stop)
         # telemetry at the platform loop's rate (loopback UDP carries it; a 921600 baud
         # serial link carries ATTITUDE and LOCAL_POSITION_NED at 250 Hz too)
-        rates = {"ATTITUDE": 250.0, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": 250.0,
+        stream_hz = profile.sensors.pose_stream_hz or 250.0
+        rates = {"ATTITUDE": stream_hz, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": stream_hz,
                  "SYS_STATUS": 2.0}
         autopilot = _mavlink(MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}"), profile,
-                             message_rates_hz=rates)
+                             message_rates_hz=rates, clock=world_clock)
         description["autopilot"] = f"mavlink driver <-> PX4 vehicle emulator on udp 127.0.0.1:{port}"
+        mavlink_drivers.append(autopilot)
     else:
         assert isinstance(d.autopilot, MavlinkDevice)
         autopilot = _mavlink(d.autopilot, profile)
@@ -226,7 +232,8 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         emulators["joints"] = servo_emulator
         lockstep.append(servo_emulator)
         stop.append(_device_stop(servo_emulator))
-        joints = CanJointActuators(CanBusConfig("virtual", channel, polled=True), configs, "devices.joints")
+        joints = CanJointActuators(CanBusConfig("virtual", channel, polled=True), configs, "devices.joints",
+                                   clock=world_clock)
         description["joints"] = "CAN driver <-> MIT servo emulators on a virtual bus"
     else:
         assert isinstance(d.joints, CanJointsDevice)
@@ -256,7 +263,8 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         emulators["force_sensor"] = force_emulator
         lockstep.append(force_emulator)
         stop.append(_device_stop(force_emulator))
-        force = CanForceSensor(CanBusConfig("virtual", channel, polled=True), dbc, "devices.force_sensor")
+        force = CanForceSensor(CanBusConfig("virtual", channel, polled=True), dbc, "devices.force_sensor",
+                               clock=world_clock)
         description["force_sensor"] = "CAN driver <-> force-sensor emulator on a virtual bus"
     else:
         assert isinstance(d.force_sensor, CanForceDevice)
@@ -270,24 +278,38 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         )
         description["force_sensor"] = f"CAN {d.force_sensor.interface}:{d.force_sensor.channel}"
 
-    if lockstep:
-        physics_step = _with_emulators(physics_step, lockstep, sim_world)
-    return DeviceSet(autopilot, joints, force, world, physics_step, start, stop, description, emulators,
-                     telemetry_transport_s)
+    if lockstep or mavlink_drivers:
+        physics_step = _with_emulators(physics_step, lockstep, sim_world, mavlink_drivers)
+    return DeviceSet(autopilot, joints, force, world, physics_step, start, stop, description, emulators)
 
 
-def _with_emulators(step: Callable[[float], None] | None, emulators: list[Any], world: Any
-                    ) -> Callable[[float], None]:
-    """The physics step, then every CAN emulator serviced on the world's clock: a servo
-    answers within its firmware's ~0.1 ms, not whenever a Python thread gets the GIL."""
+def _with_emulators(step: Callable[[float], None] | None, emulators: list[Any], world: Any,
+                    mavlink_drivers: list[Any]) -> Callable[[float], None]:
+    """The physics step, then every CAN emulator serviced on the world's clock (a servo
+    answers within its firmware's ~0.1 ms, not whenever a Python thread gets the GIL) and
+    the telemetry the step sent read by the MAVLink driver (a 250 Hz stream's sample is
+    ~0.2 ms in flight on a 921600 baud link, not "whenever the event loop looks", which
+    changes from tick to tick when a tick runs late)."""
 
     def step_and_service(dt: float) -> None:
         if step is not None:
             step(dt)
         for emulator in emulators:
             emulator.service(world.t_s)
+        for driver in mavlink_drivers:
+            driver.poll()
 
     return step_and_service
+
+
+def _mavlink_lockstep(emulator: Any) -> Callable[[float], None]:
+    """One emulator physics step, after handling the setpoints the app sent since the last."""
+
+    def step(dt: float) -> None:
+        emulator.poll()
+        emulator.step(dt)
+
+    return step
 
 
 def _measured_pose(world: Any) -> tuple[Any, Any, Any, Any]:

@@ -246,6 +246,10 @@ class SensorsCfg(Strict):
                                     doc="rate delay alone (null = attitude_delay_s)")
     joint_resolution_rad: float = _f(unit="rad", ge=0.0, le=0.01)
     joint_noise_rad: float = _f(unit="rad", ge=0.0, le=0.01)
+    pose_stream_hz: float | None = _f(
+        None, unit="Hz", gt=0.0, le=10_000.0,
+        doc="the in-process autopilot streams the pose at this rate and holds it between samples, "
+            "as MAVLink telemetry does (null = every physics step; --wire streams at 250 Hz)")
 
 
 class EstimationCfg(Strict):

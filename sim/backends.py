@@ -57,7 +57,9 @@ class SimAutopilot(AsyncDevice):
     attitude loop (``attitude`` mode), ``send_thrust_torque`` passes u1..u4 through
     (``thrust_torque`` mode); either is the offboard keep-alive. Commands follow the flight
     controller's PX4-like logic; a refusal raises :class:`CommandRejectedError` with the
-    controller's reason. ``link_timeout_s`` [s]: ``status().link_ok`` and
+    controller's reason. ``stream_hz`` [Hz]: the pose is sampled at this rate and held in
+    between, as a MAVLink telemetry stream is (None: every physics step); the attitude and
+    position counters of the state count the samples. ``link_timeout_s`` [s]: ``status().link_ok`` and
     ``health().connected`` turn False when the newest state is older than this on the
     world clock. While the world's autopilot link is cut (``world.set_autopilot_link``) the
     state and status freeze at their last values, ``link_ok`` is False, setpoints are lost
@@ -67,9 +69,13 @@ class SimAutopilot(AsyncDevice):
 
     flavour = Flavour.SIM
 
-    def __init__(self, world: SimWorld, *, link_timeout_s: float = 0.5) -> None:
+    def __init__(self, world: SimWorld, *, link_timeout_s: float = 0.5,
+                 stream_hz: float | None = None) -> None:
         self.world = world
         self.link_timeout_s = float(link_timeout_s)
+        self.stream_period_s = 1.0 / stream_hz if stream_hz else 0.0
+        self._next_stream_s = -math.inf
+        self._streamed = 0
         self._errors = ErrorCounter()
         self._state: VehicleState | None = None
         self._samples = 0
@@ -90,7 +96,14 @@ class SimAutopilot(AsyncDevice):
         w = self.world
         if self._is_open and w.autopilot_link_up and w.autopilot_telemetry_up:
             m = w.pose_measurement
-            if self._state is None or self._state.seq != m.seq:
+            if self.stream_period_s:  # a telemetry stream: one sample per period, held
+                if w.t_s >= self._next_stream_s - 1e-9:
+                    self._next_stream_s = max(self._next_stream_s + self.stream_period_s, w.t_s)
+                    self._streamed += 1
+                    n = self._streamed
+                    self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
+                                               m.attitude_rad, m.body_rate_rad_s, n, n)
+            elif self._state is None or self._state.seq != m.seq:
                 self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
                                            m.attitude_rad, m.body_rate_rad_s, m.seq, m.seq)
         return self._state

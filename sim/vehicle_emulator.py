@@ -36,7 +36,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import os
 import random
+import socket
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -215,6 +217,7 @@ class VehicleEmulator:
         self._t0 = float(plant.t_s)
         self._peers: dict[tuple[str, int], float] = {}
         self._transport: asyncio.DatagramTransport | None = None
+        self._reader: socket.socket | None = None
         self._task: asyncio.Task[None] | None = None
         self._text_id = 0
         self.stats: dict[str, int] = {}
@@ -244,6 +247,9 @@ class VehicleEmulator:
         transport, _ = await loop.create_datagram_endpoint(
             lambda: _Protocol(self), local_addr=(self._host, self._port))
         self._transport = transport
+        sock = transport.get_extra_info("socket")  # a second handle on it for poll()
+        self._reader = socket.socket(fileno=os.dup(sock.fileno()))
+        self._reader.setblocking(False)
         if self.realtime:
             self._task = asyncio.create_task(self._run(), name="vehicle-emulator")
 
@@ -254,9 +260,28 @@ class VehicleEmulator:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+
+    def poll(self) -> int:
+        """Handle every datagram waiting on the socket now, not when the event loop next
+        looks (lockstep: the app's setpoints of the last tick before this physics step)."""
+        n = 0
+        while self._reader is not None:
+            try:
+                data, addr = self._reader.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.stats["socket_errors"] = self.stats.get("socket_errors", 0) + 1
+                break
+            self.receive_datagram(data, (str(addr[0]), int(addr[1])))
+            n += 1
+        return n
 
     async def __aenter__(self) -> VehicleEmulator:
         await self.start()

@@ -32,3 +32,15 @@ def test_without_the_autopilot_model_the_attitude_latency_breaks_the_contact(tmp
     summary = _fly(tmp_path, ["estimation.autopilot_attitude_wn_rad_s=null"])
     assert summary["mission_complete"] is False
     assert "contact" in summary["aborted_reason"] or summary["force_error_rms_n"] is None
+
+
+def test_a_250_hz_telemetry_stream_still_holds_the_contact(tmp_path: Path) -> None:
+    """The autopilot streams the pose at 250 Hz (what --wire requests over MAVLink), held for
+    four arm ticks: the predictor integrates each held sample through its age (a held
+    sample taken as fresh lost the contact within 0.1 s of the touch)."""
+    summary = _fly(tmp_path, ["sensors.pose_stream_hz=250"])
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    assert summary["force_error_rms_n"] <= 0.1
+    # the peak is a graze at the end of the approach (6.1 N measured), under the mission's
+    # 7 N limit; at 1 kHz the approach stays off the wall (peak 5.2 N, in the hold)
+    assert summary["force_peak_n"] < 7.0

@@ -613,3 +613,35 @@ def test_a_polled_link_delivers_frames_when_polled_and_only_then() -> None:
             await link.close()
 
     asyncio.run(main())
+
+
+def test_readings_are_the_middle_of_their_quantisation_bin() -> None:
+    """The MIT firmware truncates when it encodes, so the raw bin start is half a step low
+    on average (12 mrad/s of velocity on an AK80-9); the driver reports the bin's middle:
+    over a sweep of true values the mean error is far below half a step."""
+    joint = MitJointConfig(can_id=0x21, limits=AK80_9, direction=1, zero_offset_rad=0.0)
+
+    async def main() -> None:
+        ch = channel()
+        act = CanJointActuators(CanBusConfig("virtual", ch, polled=True), (joint,), "arm.can")
+        peer = can.Bus(interface="virtual", channel=ch)
+        errors: dict[str, list[float]] = {"p": [], "v": [], "t": []}
+        try:
+            async with act:
+                for k in range(400):
+                    p, v, t = 0.3 + 1.234e-5 * k, -0.7 + 3.1e-4 * k, 0.2 + 2.3e-4 * k
+                    data = encode_reply(0x21, p, v, t, 40.0, 0, AK80_9)
+                    peer.send(can.Message(arbitration_id=0x0, data=data, is_extended_id=False))
+                    s = act.latest()
+                    assert s is not None
+                    errors["p"].append(s.position_rad[0] - p)
+                    errors["v"].append(s.velocity_rad_s[0] - v)
+                    errors["t"].append(s.torque_nm[0] - t)
+        finally:
+            peer.shutdown()
+        steps = {"p": 25.0 / 65535, "v": 100.0 / 4095, "t": 36.0 / 4095}
+        for name, errs in errors.items():
+            assert abs(sum(errs) / len(errs)) < 0.1 * steps[name], name
+            assert max(abs(e) for e in errs) <= 0.5 * steps[name] * (1 + 1e-6), name
+
+    asyncio.run(main())

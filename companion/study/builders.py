@@ -153,19 +153,16 @@ def build_impedance(profile: ControlProfile) -> ImpedanceOuterLoop:
     return ImpedanceOuterLoop(params, 1.0 / profile.arm.rate_hz)
 
 
-def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVariant,
-                             telemetry_transport_s: float = 0.0) -> VehicleController:
+def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVariant) -> VehicleController:
     """Platform and arm laws with their coupling (companion.vehicle_control), and the pose
-    predictor when ``estimation.enabled``; ``telemetry_transport_s`` [s] is added to the
-    profile's pose latencies (a link the simulation puts in front of the sensor model)."""
+    predictor when ``estimation.enabled``."""
     v = profile.vehicle
     est = profile.estimation
     predictor = None
     if est.enabled:
         predictor = PosePredictor(PredictorConfig(
             v.platform.mass_kg, v.platform.inertia_kg_m2, v.platform.gravity_m_s2,
-            est.attitude_latency_s + telemetry_transport_s, est.position_latency_s + telemetry_transport_s,
-            est.position_bandwidth_hz,
+            est.attitude_latency_s, est.position_latency_s, est.position_bandwidth_hz,
             est.velocity_bandwidth_hz, translation_offset_bandwidth_hz=est.translation_offset_bandwidth_hz,
         ))
     return VehicleController(

@@ -165,7 +165,7 @@ def float_to_uint(x: float, x_min: float, x_max: float, bits: int) -> int:
     return int((x - x_min) * top / (x_max - x_min))
 
 
-def uint_to_float(u: int, x_min: float, x_max: float, bits: int) -> float:
+def uint_to_float(u: float, x_min: float, x_max: float, bits: int) -> float:
     """Inverse of :func:`float_to_uint`: ``u * span / (2^bits - 1) + x_min``."""
     return u * (x_max - x_min) / ((1 << bits) - 1) + x_min
 

@@ -385,6 +385,13 @@ class MavlinkAutopilot(AsyncDevice):
         for tq in self._text_queues:
             _put_drop_oldest(tq, None)
 
+    def poll(self) -> int:
+        """Handle every datagram waiting on a UDP link now, not when the event loop next
+        looks (a lockstep simulation decides when bytes arrive); returns how many. Other
+        links: 0 (their bytes arrive on the event loop)."""
+        poll = getattr(self._transport, "poll", None)
+        return int(poll()) if poll is not None else 0
+
     @property
     def local_address(self) -> tuple[str, int] | None:
         """Local (host, port) of a UDP link, else None."""

@@ -144,6 +144,7 @@ class UdpTransport:
         self._peer: tuple[str, int] | None = None
         self._on_bytes: BytesCallback | None = None
         self._on_error: ErrorCallback | None = None
+        self._reader: socket.socket | None = None
 
     @property
     def connected(self) -> bool:
@@ -176,6 +177,27 @@ class UdpTransport:
             raise DriverConfigError(self._field_path, f"cannot open UDP {self._ep.kind} "
                                     f"{self._ep.host}:{self._ep.port}: {e}") from e
         self._transport = transport
+        # a second handle on the same kernel socket for poll() (asyncio's wrapper cannot read)
+        sock = transport.get_extra_info("socket")
+        self._reader = socket.socket(fileno=os.dup(sock.fileno()))
+        self._reader.setblocking(False)
+
+    def poll(self) -> int:
+        """Deliver every datagram waiting on the socket now, instead of when the event loop
+        next looks (a lockstep simulation decides when bytes arrive). Returns how many."""
+        reader = self._reader
+        n = 0
+        while reader is not None:
+            try:
+                data, addr = reader.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                self._error("transport", str(e))
+                break
+            self._received(data, addr)
+            n += 1
+        return n
 
     def _received(self, data: bytes, addr: tuple[Any, int]) -> None:
         if self._ep.kind == "udpin":
@@ -204,6 +226,9 @@ class UdpTransport:
         return True
 
     async def close(self) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
         if self._transport is not None:
             self._transport.close()
             self._transport = None
