@@ -309,14 +309,19 @@ def run_check(profile_path: Path) -> int:
         rows: list[tuple[str, bool, str]] = []
         for start in devices.start:
             await start()
+        step = devices.physics_step
+
+        async def step_world() -> None:  # simulated devices answer only while the world runs
+            assert step is not None
+            while True:
+                step(0.002)
+                await asyncio.sleep(0.002)
+
+        stepper = asyncio.create_task(step_world()) if step is not None else None
         try:
             for dev in (devices.autopilot, devices.joints, devices.force_sensor):
                 await dev.open()
-            deadline = asyncio.get_running_loop().time() + 3.0
-            while asyncio.get_running_loop().time() < deadline:
-                if devices.world is not None:
-                    devices.world.step(0.002)
-                await asyncio.sleep(0.002 if devices.world is not None else 0.05)
+            await asyncio.sleep(3.0)
             st = devices.autopilot.status()
             rows.append(
                 (
@@ -350,6 +355,8 @@ def run_check(profile_path: Path) -> int:
             except Exception as err:  # any driver error is a failed check, reported
                 rows.append(("force sensor", False, f"tare failed: {err}"))
         finally:
+            if stepper is not None:
+                stepper.cancel()
             for dev in (devices.joints, devices.force_sensor, devices.autopilot):
                 await dev.close()
             for stop in devices.stop:

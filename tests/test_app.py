@@ -11,6 +11,7 @@ from companion.app import AppOptions, run_app
 from companion.app_profile import load_app_profile
 from companion.cli import main
 from companion.mission import load_mission
+from companion.profile import CONFIG_DIR
 from companion.recorder import read_log
 
 DATA = Path(__file__).parent / "data"
@@ -107,3 +108,12 @@ def test_a_flight_that_cannot_run_is_refused_before_anything_opens(
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not (tmp_path / "run").exists()
+
+
+def test_the_preflight_check_passes_on_the_simulated_devices(capsys: pytest.CaptureFixture[str]) -> None:
+    """`companion check` on the sim profile: the world runs while the devices are checked
+    (the tare needs force samples), every row ok, exit 0."""
+    assert main(["check", "--profile", str(CONFIG_DIR / "app" / "sim.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert out.count("[ok]") == 3 and "[FAIL]" not in out
+    assert "tared" in out

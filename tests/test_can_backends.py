@@ -87,6 +87,18 @@ async def cycles(a: CanJointActuators, torques: Sequence[float], n: int) -> None
         await asyncio.sleep(0.003)
 
 
+async def reads(a: CanJointActuators, q0: float, timeout: float = 2.0) -> bool:
+    """Command cycles until joint 0 reads ``q0`` [rad] (the threaded emulator answers when
+    it gets the GIL: on a loaded machine a fixed number of cycles is not enough)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        await cycles(a, (0.0, 0.0), 1)
+        s = a.latest()
+        if s is not None and abs(s.position_rad[0] - q0) < 1e-3:
+            return True
+    return False
+
+
 # -- bus construction ------------------------------------------------------------------
 
 
@@ -369,13 +381,9 @@ def test_zero_position_sets_encoder_zero() -> None:
             async with act:
                 await act.enable()
                 port.q[0] = 1.0
-                await cycles(act, (0.0, 0.0), 2)
-                s = act.latest()
-                assert s is not None and s.position_rad[0] == pytest.approx(1.0, abs=1e-3)
+                assert await reads(act, 1.0)
                 await act.zero_position(0)
-                await cycles(act, (0.0, 0.0), 2)
-                s = act.latest()
-                assert s is not None and s.position_rad[0] == pytest.approx(0.0, abs=1e-3)
+                assert await reads(act, 0.0)
         finally:
             emu.stop()
 

@@ -609,11 +609,25 @@ def prop_servo_frames(frames: list[can.Message]) -> None:
             i = [j.can_id for j in JOINTS].index(data[0])
             j = JOINTS[i]
             r = decode_reply(data, j.limits)
-            assert act._pos[i] == pytest.approx(j.direction * r.position_rad + j.zero_offset_rad)
-            assert act._vel[i] == pytest.approx(j.direction * r.velocity_rad_s)
-            assert act._tau[i] == pytest.approx(j.direction * r.torque_nm)
+            # the driver reports the middle of the firmware's truncation bin: half a step
+            # above the codec's value (the bin start)
+            lim = j.limits
+            half_p, half_v, half_t = (0.0 if data[1:3] == b"\xff\xff" else lim.p_max_rad / 65535,
+                                      0.0 if v_code(data) == 4095 else lim.v_max_rad_s / 4095,
+                                      0.0 if t_code(data) == 4095 else lim.t_max_nm / 4095)
+            assert act._pos[i] == pytest.approx(j.direction * (r.position_rad + half_p) + j.zero_offset_rad)
+            assert act._vel[i] == pytest.approx(j.direction * (r.velocity_rad_s + half_v))
+            assert act._tau[i] == pytest.approx(j.direction * (r.torque_nm + half_t))
             assert act._temp[i] == r.temperature_c and act._err[i] == r.error_code
         check_servo_state(act)
+
+
+def v_code(data: bytes) -> int:
+    return (data[3] << 4) | (data[4] >> 4)
+
+
+def t_code(data: bytes) -> int:
+    return ((data[4] & 0xF) << 8) | data[5]
 
 
 servo_frames = st.lists(can_frame(reply_payload()), min_size=1, max_size=20)

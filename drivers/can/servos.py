@@ -63,6 +63,15 @@ __all__ = ["CanJointActuators", "MitJointConfig", "MitLimits"]
 log = logging.getLogger(__name__)
 
 
+def _bin_middle(u: int, limit: float, bits: int) -> float:
+    """The value of MIT reply field ``u`` in [-limit, limit]. The firmware truncates when it
+    encodes (mit_codec), so a reading lies anywhere in [u, u + 1) steps and its expected
+    value is the middle of that bin: the bin start is half a step low on average (12 mrad/s
+    of velocity, 4 mN m of torque on an AK80-9). The top code is the clamped maximum itself."""
+    top = (1 << bits) - 1
+    return uint_to_float(u + 0.5 if u < top else u, -limit, limit, bits)
+
+
 class CanJointActuators(AsyncDevice):
     """The arm's MIT-protocol servos on one CAN bus, implementing ``JointActuators``.
 
@@ -281,12 +290,9 @@ class CanJointActuators(AsyncDevice):
         v_i = (data[3] << 4) | (data[4] >> 4)
         t_i = ((data[4] & 0xF) << 8) | data[5]
         d = self._dir[i]
-        # the firmware truncates when it encodes (mit_codec): a reading lies anywhere in
-        # [u, u + 1) steps, so its expected value is the middle of that bin (the bin start
-        # is half a step low on average: 12 mrad/s of velocity, 4 mN m of torque)
-        self._pos[i] = d * uint_to_float(p_i + 0.5, -lim.p_max_rad, lim.p_max_rad, 16) + self._off[i]
-        self._vel[i] = d * uint_to_float(v_i + 0.5, -lim.v_max_rad_s, lim.v_max_rad_s, 12)
-        self._tau[i] = d * uint_to_float(t_i + 0.5, -lim.t_max_nm, lim.t_max_nm, 12)
+        self._pos[i] = d * _bin_middle(p_i, lim.p_max_rad, 16) + self._off[i]
+        self._vel[i] = d * _bin_middle(v_i, lim.v_max_rad_s, 12)
+        self._tau[i] = d * _bin_middle(t_i, lim.t_max_nm, 12)
         temp = float(data[6] - TEMPERATURE_OFFSET_C)
         self._temp[i] = temp
         code = data[7]
