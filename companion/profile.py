@@ -167,6 +167,12 @@ class ImpedanceCfg(Strict):
     stiffness_n_m: float = _f(unit="N/m", gt=0.0, le=1e6, doc="impedance stiffness k")
     target_stiffness_n_m: float = _f(unit="N/m", gt=0.0, le=1e7, doc="wall model k_t")
     target_damping_n_s_m: float = _f(unit="N s/m", gt=0.0, le=1e5, doc="wall model l_t")
+    force_trim_gain_m_n_s: float = _f(
+        0.0, unit="m/(N s)", ge=0.0, le=0.05,
+        doc="force trim: the target moves by this times the force error's integral (0 = the paper's loop)")
+    max_force_trim_m: float = _f(0.0002, unit="m", gt=0.0, le=0.01, doc="bound of the force trim")
+    force_trim_band_n: float = _f(0.5, unit="N", gt=0.0, le=50.0,
+                                  doc="the trim integrates only while the force error is below this")
 
 
 class ResidualNetworkCfg(Strict):

@@ -20,6 +20,15 @@ platform:
   z:
     surface: {alpha1: 21.0, beta1: 1.0, mu1: 3, nu1: 5, eps: 0.001}
     reaching: {alpha2: 5.0, beta2: 1.0, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.4, boundary_layer: 0.02}
+# The impedance loop is a proportional force loop at DC (909 N/m with Table 1): a static
+# tracking error of the arm or of its wall distance stays a static force error (0.03 mm =
+# 0.03 N, what the pose noise leaves). A force trim removes it (control.impedance), bounded
+# to 0.2 mm and integrating only within 0.5 N of the setpoint: hold-phase error RMS of
+# `companion --sim --speed inf`, seeds 1-16, 0.045 -> 0.041 N mean, 0.052 -> 0.046 N worst.
+# 3.3 mm/(N s) = 3 /s x (1/k + 1/k_t).
+arm:
+  impedance:
+    force_trim_gain_m_n_s: 0.0033
 # Latency compensation and filtering on the controller side (companion.vehicle_control,
 # companion.control.state_predictor). Without it the 2 ms old pitch rate in the arm's
 # level-frame joint rate (qd1 - pitch rate) and in the attitude loop, and the 5 ms old

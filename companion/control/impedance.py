@@ -17,6 +17,21 @@ to ``delta_t`` (last term of Eq. 40) is dropped: the wall does not move.
 
 Both filters are discretised with the bilinear (Tustin) transform, which keeps the
 fast target pole ``k_t / l_t = 1000 rad/s`` stable at any loop rate.
+
+Force trim (an addition to the paper, off by default): at DC the loop above is a
+proportional force loop, ``f_t - f_d = k_eq e_x`` with ``k_eq = k k_t / (k + k_t)`` (909 N/m
+with Table 1), so a static tracking error ``e_x`` of the inner loop or a static error of
+the wall distance stays a static force error (0.03 mm is 0.03 N). With a gain
+``force_trim_gain_m_n_s`` = ``k_i`` > 0 the target also moves by
+
+    delta_i = k_i integral (f_d - f_t) dt,   |delta_i| <= max_force_trim_m,
+
+integrated only while ``|f_d - f_t| < force_trim_band_n`` (a residual, not a lost or
+transient contact: a trim wound up while the tool is off the wall would drive it back
+in with ``k_t`` times the trim), which removes a static force error. Its loop gain is
+``k_i k_eq`` [1/s] at DC and ``k_i k_t`` above the impedance's slow corner (``k / l`` = 2 rad/s
+with Table 1), so most of an error goes within a tenth of a second and the rest decays at
+a slower rate (with Table 1 and ``k_i`` = 3.3 mm/(N s): ~1.2 /s; tests/test_impedance_trim.py).
 """
 
 from __future__ import annotations
@@ -35,6 +50,9 @@ class ImpedanceParams:
     stiffness_n_m: float = 1000.0
     target_stiffness_n_m: float = 10_000.0
     target_damping_n_s_m: float = 10.0
+    force_trim_gain_m_n_s: float = 0.0  # force trim k_i [m/(N s)] (0 = the paper's loop)
+    max_force_trim_m: float = 0.0002  # its bound [m]
+    force_trim_band_n: float = 0.5  # it integrates only while |force error| is below this [N]
 
 
 class SecondOrderLag:
@@ -93,11 +111,14 @@ class ImpedanceOuterLoop:
         self.params = params
         self._target = FirstOrderLag(params.target_damping_n_s_m, params.target_stiffness_n_m, dt)
         self._impedance = SecondOrderLag(params.mass_kg, params.damping_n_s_m, params.stiffness_n_m, dt)
+        self._trim_gain = params.force_trim_gain_m_n_s * dt  # [m/N] per step
+        self.force_trim_m = 0.0
 
     def reset(self) -> None:
         """Start of contact: no force yet."""
         self._target.reset()
         self._impedance.reset()
+        self.force_trim_m = 0.0
 
     def step(
         self, wall_x_m: float, force_desired_n: float, force_desired_rate_n_s: float,
@@ -105,5 +126,9 @@ class ImpedanceOuterLoop:
     ) -> tuple[float, float, float]:
         """Desired tool x [m], x_dot [m/s], x_ddot [m/s^2] (Eq. 35, contact space)."""
         y1, y1d, y1dd = self._target.step(force_desired_n, force_desired_rate_n_s)
-        e, ed, edd = self._impedance.step(force_desired_n - force_measured_n)
-        return wall_x_m + y1 + e, y1d + ed, y1dd + edd
+        error = force_desired_n - force_measured_n
+        e, ed, edd = self._impedance.step(error)
+        if self._trim_gain and abs(error) < self.params.force_trim_band_n:
+            bound = self.params.max_force_trim_m
+            self.force_trim_m = min(bound, max(-bound, self.force_trim_m + self._trim_gain * error))
+        return wall_x_m + y1 + e + self.force_trim_m, y1d + ed, y1dd + edd

@@ -149,6 +149,7 @@ def build_impedance(profile: ControlProfile) -> ImpedanceOuterLoop:
     i = profile.arm.impedance
     params = ImpedanceParams(
         i.mass_kg, i.damping_n_s_m, i.stiffness_n_m, i.target_stiffness_n_m, i.target_damping_n_s_m,
+        i.force_trim_gain_m_n_s, i.max_force_trim_m, i.force_trim_band_n,
     )
     return ImpedanceOuterLoop(params, 1.0 / profile.arm.rate_hz)
 
