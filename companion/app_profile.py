@@ -50,6 +50,9 @@ class MavlinkDevice(Strict):
     heartbeat_timeout_s: float = _f(1.3, unit="s", gt=0.2, le=10.0)
     hover_thrust_normalised: float = _f(0.5, unit="-", gt=0.05, lt=0.95)
     signing_key_file: str | None = None
+    telemetry_rate_hz: float = _f(
+        250.0, unit="Hz", gt=0.0, le=1000.0,
+        doc="ATTITUDE and LOCAL_POSITION_NED requested at this rate (the contact was validated at 250 Hz)")
 
 
 class ServoCfg(Strict):

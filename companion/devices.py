@@ -107,14 +107,14 @@ def build_world(profile: AppProfile) -> SimWorld:
     )
 
 
-def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None,
-             message_rates_hz: dict[str, float] | None = None,
-             clock: Callable[[], float] = time.monotonic) -> Autopilot:
+def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
+             ) -> Autopilot:
     from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
 
-    extra: dict[str, Any] = {} if message_rates_hz is None else {"message_rates_hz": message_rates_hz}
+    rate = device.telemetry_rate_hz
+    rates = {"ATTITUDE": rate, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": rate, "SYS_STATUS": 2.0}
     config = MavlinkConfig(
-        url=url or device.url,
+        url=device.url,
         flavour=device.flavour,
         system_id=device.system_id,
         heartbeat_timeout_s=device.heartbeat_timeout_s,
@@ -122,7 +122,7 @@ def _mavlink(device: MavlinkDevice, profile: AppProfile, url: str | None = None,
         hover_thrust_normalised=device.hover_thrust_normalised,
         max_thrust_n=profile.vehicle.platform.max_thrust_n,
         signing_key_file=device.signing_key_file,
-        **extra,
+        message_rates_hz=rates,
     )
     autopilot: Autopilot = MavlinkAutopilot(config, field_prefix="devices.autopilot", clock=clock)
     return autopilot
@@ -199,10 +199,9 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         # telemetry at the platform loop's rate (loopback UDP carries it; a 921600 baud
         # serial link carries ATTITUDE and LOCAL_POSITION_NED at 250 Hz too)
         stream_hz = profile.sensors.pose_stream_hz or 250.0
-        rates = {"ATTITUDE": stream_hz, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": stream_hz,
-                 "SYS_STATUS": 2.0}
-        autopilot = _mavlink(MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}"), profile,
-                             message_rates_hz=rates, clock=world_clock)
+        wire_device = MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}",
+                                    telemetry_rate_hz=stream_hz)
+        autopilot = _mavlink(wire_device, profile, clock=world_clock)
         description["autopilot"] = f"mavlink driver <-> PX4 vehicle emulator on udp 127.0.0.1:{port}"
         mavlink_drivers.append(autopilot)
     else:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from companion.app_profile import load_app_profile
 from companion.devices import build_devices
@@ -38,6 +39,13 @@ def test_a_mavlink_autopilot_flies_with_a_simulated_arm_and_force_sensor() -> No
                     break
             assert devices.autopilot.status().link_ok
             assert devices.autopilot.latest_state() is not None
+            # the pose streams at the rate the contact was validated at (devices.autopilot.telemetry_rate_hz)
+            for _ in range(100):
+                devices.world.step(0.002)
+                await asyncio.sleep(0.002)
+            intervals = emulator.stream_intervals_s
+            assert intervals[mavlink.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(1 / 250)
+            assert intervals[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == pytest.approx(1 / 250)
             await devices.joints.enable()
             devices.joints.send_torques(JointTorqueCommand(0.0, (0.1, 0.0, 0.0)))
             sample = devices.joints.latest()
