@@ -23,47 +23,44 @@ def test_sample_age_counts_ticks_since_the_counter_changed() -> None:
     assert seen == pytest.approx([0.0, DT, 2 * DT, 0.0, DT, 0.0])
 
 
-@pytest.mark.parametrize("hold_ticks", [1, 4])
-def test_a_held_attitude_is_integrated_through_its_age(hold_ticks: int) -> None:
+TAU = 0.03  # N m about y: 1 rad/s^2
+ALPHA = TAU / INERTIA[1]
+
+
+def _worst_pitch_errors(hold_ticks: int, use_age: bool) -> tuple[float, float]:
     """Pitch accelerating under a constant torque, sampled every ``hold_ticks`` with 2 ms of
-    latency: the prediction matches the true pitch now on every tick, held or not."""
-    tau = 0.03  # N m about y: 1 rad/s^2
-    alpha = tau / INERTIA[1]
+    latency: the worst error of the predicted pitch [rad] and pitch rate [rad/s] against the
+    true ones now."""
     p = _predictor()
     age = SampleAge()
     sample = (0.0, 0.0)
-    worst = 0.0
+    worst_att = worst_rate = 0.0
     for k in range(1, 200):
         t = k * DT
         if k % hold_ticks == 0:
             t_meas = t - 0.002
-            sample = (0.5 * alpha * t_meas**2, alpha * t_meas)
-        a = age.update(k // hold_ticks, DT)
+            sample = (0.5 * ALPHA * t_meas**2, ALPHA * t_meas)
+        a = age.update(k // hold_ticks, DT) if use_age else 0.0
         att, rate = p.predict_attitude(DT, (0.0, sample[0], 0.0), (0.0, sample[1], 0.0), MASS * G,
-                                       (0.0, tau, 0.0), attitude_age_s=a)
+                                       (0.0, TAU, 0.0), attitude_age_s=a)
         if k > 10:
-            worst = max(worst, abs(att[1] - 0.5 * alpha * t**2), abs(rate[1] - alpha * t))
-    assert worst < 1e-9
+            worst_att = max(worst_att, abs(att[1] - 0.5 * ALPHA * t**2))
+            worst_rate = max(worst_rate, abs(rate[1] - ALPHA * t))
+    return worst_att, worst_rate
+
+
+@pytest.mark.parametrize("hold_ticks", [1, 4])
+def test_a_held_attitude_is_integrated_through_its_age(hold_ticks: int) -> None:
+    """The prediction matches the true pitch now on every tick, held or not."""
+    assert max(_worst_pitch_errors(hold_ticks, use_age=True)) < 1e-9
 
 
 def test_a_held_attitude_taken_as_fresh_lags_by_its_age() -> None:
     """The same run with the age ignored: a pitch-rate lag of alpha * age, the error the
     age removes (so the test above can fail)."""
-    tau, hold = 0.03, 4
-    alpha = tau / INERTIA[1]
-    p = _predictor()
-    sample = (0.0, 0.0)
-    worst = 0.0
-    for k in range(1, 200):
-        t = k * DT
-        if k % hold == 0:
-            t_meas = t - 0.002
-            sample = (0.5 * alpha * t_meas**2, alpha * t_meas)
-        _, rate = p.predict_attitude(DT, (0.0, sample[0], 0.0), (0.0, sample[1], 0.0), MASS * G,
-                                     (0.0, tau, 0.0))
-        if k > 10:
-            worst = max(worst, abs(rate[1] - alpha * t))
-    assert worst == pytest.approx(alpha * (hold - 1) * DT, rel=1e-6)
+    hold = 4
+    _, worst_rate = _worst_pitch_errors(hold, use_age=False)
+    assert worst_rate == pytest.approx(ALPHA * (hold - 1) * DT, rel=1e-6)
 
 
 def test_the_position_filter_corrects_once_per_held_sample() -> None:
