@@ -166,6 +166,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         """The wire drivers' clock: the world's, as the in-process devices have (a stall of
         the desk computer stalls the emulators with it and is no sample age)."""
         return float(sim_world.t_s)
+
     physics_step: Callable[[float], None] | None = None if world is None else world.step
 
     autopilot: Autopilot
@@ -188,9 +189,8 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
             realtime=False,
             physics_hz=physics_hz,  # one emulator step per world step: the world's clock
             fc_params=sim_world.flight_controller.params,
-            estimate=lambda: _measured_pose(sim_world),  # the sensor model, as in-process
+            estimate=lambda: _pose_sensor_reading(sim_world),  # the sensor model, as in-process
         )
-
         # the emulator's flight controller steps the world; the app's physics loop drives it
         physics_step = _mavlink_lockstep(emulator)
         emulators["autopilot"] = emulator
@@ -287,7 +287,7 @@ def _with_emulators(step: Callable[[float], None] | None, emulators: list[Any], 
     """The physics step, then every CAN emulator serviced on the world's clock (a servo
     answers within its firmware's ~0.1 ms, not whenever a Python thread gets the GIL) and
     the telemetry the step sent read by the MAVLink driver (a 250 Hz stream's sample is
-    ~0.2 ms in flight on a 921600 baud link, not "whenever the event loop looks", which
+    ~0.4 ms in flight on a 921600 baud link, not "whenever the event loop looks", which
     changes from tick to tick when a tick runs late)."""
 
     def step_and_service(dt: float) -> None:
@@ -311,7 +311,7 @@ def _mavlink_lockstep(emulator: Any) -> Callable[[float], None]:
     return step
 
 
-def _measured_pose(world: Any) -> tuple[Any, Any, Any, Any]:
+def _pose_sensor_reading(world: Any) -> tuple[Any, Any, Any, Any]:
     m = world.pose_measurement
     return m.position_m, m.velocity_m_s, m.attitude_rad, m.body_rate_rad_s
 
