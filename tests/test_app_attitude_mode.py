@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from companion.app import AppOptions, run_app
 from companion.app_profile import load_app_profile
 from companion.mission import load_mission
@@ -26,6 +28,7 @@ def test_attitude_mode_holds_the_force_with_realistic_sensors(tmp_path: Path) ->
     assert summary["force_peak_n"] <= 5.5
 
 
+@pytest.mark.slow
 def test_without_the_autopilot_model_the_attitude_latency_breaks_the_contact(tmp_path: Path) -> None:
     """The 2 ms attitude latency, held as a constant rate instead of predicted through the
     autopilot's attitude loop, is enough to lose the contact: the model is what makes it work."""
@@ -34,6 +37,7 @@ def test_without_the_autopilot_model_the_attitude_latency_breaks_the_contact(tmp
     assert "contact" in summary["aborted_reason"] or summary["force_error_rms_n"] is None
 
 
+@pytest.mark.slow
 def test_a_250_hz_telemetry_stream_still_holds_the_contact(tmp_path: Path) -> None:
     """The autopilot streams the pose at 250 Hz (what --wire requests over MAVLink), held for
     four arm ticks: the predictor integrates each held sample through its age (a held
