@@ -22,7 +22,7 @@ safety:                      # companion.safety; every field: app_profile.Safety
 sim:
   physics_rate_hz: 1000.0
   start_position_m: [0.0, 0.0, 0.0]
-  wall_x_m: 1.7479           # goto x (1.0) + the approach target's x (0.7479)
+  wall_x_m: 1.7479           # goto x (1.0) + 0.7479, the tool's x at the paper's contact posture
   seed: 1
   # PX4 COM_OF_LOSS_T: how long the autopilot flies the last setpoint after the stream
   # stops. In contact 1 s (PX4's default) of the last thrust and torques is enough to flip

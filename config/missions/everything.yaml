@@ -9,7 +9,10 @@ phases:
   - {type: takeoff, altitude_m: 1.5, tolerance_m: 0.05, timeout_s: 15}
   - {type: goto, position_m: [0.5, 0.3, 2.0], yaw_rad: 0.0, speed_m_s: 0.8, tolerance_m: 0.05, settle_s: 0.5, timeout_s: 20}
   - {type: goto, position_m: [1.0, 0.0, 2.0], speed_m_s: 0.4, tolerance_m: 0.01, settle_s: 2.0, timeout_s: 20, on_timeout: continue}
-  - {type: approach, target: [0.7479, -0.3072, 1.56], duration_s: 4.0, tolerance_m: 0.002, timeout_s: 8}
+  # 5 mm short of the wall (x 0.7479 at the paper's posture): the contact phase's guarded
+  # move finds it. Ending at the wall, the tool touched it early whenever the platform
+  # was a few tenths of a mm or mrad off (3.8 N in the `everything` approach).
+  - {type: approach, target: [0.7429, -0.3072, 1.56], duration_s: 4.0, tolerance_m: 0.002, timeout_s: 8}
   - type: contact
     max_force_n: 6.0
     max_penetration_m: 0.003

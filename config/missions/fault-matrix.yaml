@@ -7,7 +7,10 @@ phases:
   - {type: arm, timeout_s: 5}
   - {type: takeoff, altitude_m: 1.0, tolerance_m: 0.05, timeout_s: 10}
   - {type: goto, position_m: [1.0, 0.0, 1.0], speed_m_s: 1.5, tolerance_m: 0.01, settle_s: 0.5, timeout_s: 15}
-  - {type: approach, target: [0.7479, -0.3072, 1.56], duration_s: 1.5, timeout_s: 4}
+  # 5 mm short of the wall (x 0.7479 at the paper's posture): the contact phase's guarded
+  # move finds it. Ending at the wall, the tool touched it early whenever the platform
+  # was a few tenths of a mm or mrad off (3.8 N in the `everything` approach).
+  - {type: approach, target: [0.7429, -0.3072, 1.56], duration_s: 1.5, timeout_s: 4}
   - type: contact
     max_force_n: 5.0
     max_penetration_m: 0.003
