@@ -57,7 +57,7 @@ def test_notify_watchdog_and_sigterm_mid_contact(tmp_path: Path) -> None:
                 lines.extend(chunk.decode(errors="replace").splitlines())
                 if contact_seen is None and any("contact started" in line for line in lines):
                     contact_seen = time.monotonic()
-            if contact_seen is not None and time.monotonic() - contact_seen > 2.5:
+            if contact_seen is not None and time.monotonic() - contact_seen > 3.0:
                 proc.send_signal(signal.SIGTERM)
                 break
         assert contact_seen is not None, "\n".join(lines[-30:])

@@ -5,7 +5,8 @@ phases:
   - {type: arm, timeout_s: 5}
   - {type: takeoff, altitude_m: 1.0, tolerance_m: 0.05, timeout_s: 10}
   - {type: goto, position_m: [1.0, 0.0, 1.0], speed_m_s: 0.8, tolerance_m: 0.01, settle_s: 0.5, timeout_s: 15}
-  - {type: approach, target: [0.7479, -0.3072, 1.56], duration_s: 2.0, timeout_s: 4}
+  # 5 mm short of the wall, as the shipped missions: the guarded move finds it (~0.5 s)
+  - {type: approach, target: [0.7429, -0.3072, 1.56], duration_s: 2.0, timeout_s: 4}
   - type: contact
     max_force_n: 5.0
     max_penetration_m: 0.003
