@@ -54,6 +54,7 @@ from companion.drivers.base import (
     JointSample,
     JointTorqueCommand,
     ThrustTorqueSetpoint,
+    VehicleState,
 )
 from companion.faults import check_schedule
 from companion.mission import Mission
@@ -287,8 +288,10 @@ class App:
         return problems
 
     # ------------------------------------------------------------------ loops
-    def _measured_pose(self) -> Pose | None:
-        vs = self.devices.autopilot.latest_state()
+    def _measured_pose(self, vs: VehicleState | None = None) -> Pose | None:
+        """The autopilot's newest state (or ``vs``) as a Pose (None before the first)."""
+        if vs is None:
+            vs = self.devices.autopilot.latest_state()
         if vs is None:
             return None
         return Pose(
@@ -301,7 +304,8 @@ class App:
     def _arm_tick(self, t: float) -> None:
         self._ticked.add("arm")
         d = self.devices
-        measured = self._measured_pose()
+        vs = d.autopilot.latest_state()
+        measured = self._measured_pose(vs)
         js = d.joints.latest()
         if measured is None or js is None:
             return
@@ -326,7 +330,6 @@ class App:
         # the time since the last tick [s]: longer than a period after missed ticks
         dt = period if math.isnan(self._last_arm_t) else min(max(t - self._last_arm_t, period), 10.0 * period)
         self._last_arm_t = t
-        vs = d.autopilot.latest_state()
         assert vs is not None  # measured is its pose
         attitude_age = self._attitude_age.update(vs.attitude_seq if vs.attitude_seq >= 0 else vs.seq, dt)
         position_age = self._position_age.update(vs.position_seq if vs.position_seq >= 0 else vs.seq, dt)
