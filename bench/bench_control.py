@@ -18,7 +18,7 @@ from collections.abc import Callable
 from companion.control.arm_controller import ArmMeasurement, ArmReference, ArmSpace
 from companion.control.platform_controller import OutputMode, PlatformReference, PlatformState
 from companion.control.variants import ControllerVariant
-from companion.profile import load_study_profile
+from companion.profiles.profile import load_study_profile
 from companion.study import builders
 from companion.study.runner import run_study
 

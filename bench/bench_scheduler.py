@@ -19,8 +19,8 @@ import time
 from companion.control.arm_controller import ArmMeasurement, ArmReference, ArmSpace
 from companion.control.platform_controller import PlatformReference, PlatformState
 from companion.control.variants import ControllerVariant
-from companion.profile import load_study_profile
-from companion.scheduler import Scheduler, new_event_loop, timerfd_available
+from companion.profiles.profile import load_study_profile
+from companion.runtime.scheduler import Scheduler, new_event_loop, timerfd_available
 from companion.study import builders
 
 

@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from companion.control.variants import ControllerVariant
-from companion.profile import ProfileError, StudyProfile, load_study_profile, scenario_names
+from companion.profiles.profile import ProfileError, StudyProfile, load_study_profile, scenario_names
 
 EXIT_USAGE = 2
 
@@ -126,7 +126,7 @@ def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
 
 def run_scenario(args: argparse.Namespace) -> int:
     if args.scenario == "faults":
-        from companion.fault_matrix import run_matrix_command
+        from companion.study.fault_matrix import run_matrix_command
 
         return run_matrix_command(args.out, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
     overrides = list(args.overrides)
@@ -188,13 +188,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "check":
         return run_check(args.check_profile)
     if args.command == "plot":
-        from companion.log_tools import plot_log
+        from companion.flightlog.tools import plot_log
 
         paths = plot_log(args.log, args.plot_out or args.log.parent / "figures")
         print(f"wrote {len(paths)} figures to {(args.plot_out or args.log.parent / 'figures')}/")
         return 0
     if args.command == "log":
-        from companion.log_tools import export_csv
+        from companion.flightlog.tools import export_csv
 
         out = args.export_out or args.log.parent / "csv"
         paths = export_csv(args.log, out)
@@ -207,9 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[object, object] | int:
-    from companion.app_profile import load_app_profile
-    from companion.faults import check_schedule, validate_fault_args
-    from companion.mission import load_mission
+    from companion.mission.phases import load_mission
+    from companion.profiles.app_profile import load_app_profile
+    from companion.safety.faults import check_schedule, validate_fault_args
 
     try:
         faults = validate_fault_args(list(getattr(args, "faults", []) or []))
@@ -225,9 +225,9 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
     """``companion --sim`` and ``companion run``: one flight, the log and summary at the end."""
     import json
 
-    from companion.app import AppOptions, run_app
-    from companion.app_profile import AppProfile
-    from companion.sd_notify import Notifier
+    from companion.profiles.app_profile import AppProfile
+    from companion.runtime.app import AppOptions, run_app
+    from companion.runtime.sd_notify import Notifier
 
     loaded = _load_flight(args, profile_path)
     if isinstance(loaded, int):
@@ -259,7 +259,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         status=not getattr(args, "quiet", False),
         notifier=Notifier.from_environment(),
     )
-    from companion.app import LogDirError
+    from companion.runtime.app import LogDirError
 
     try:
         summary = run_app(profile, mission, options)  # type: ignore[arg-type]
@@ -293,9 +293,9 @@ def run_check(profile_path: Path) -> int:
     """Preflight report: profile valid, autopilot link and mode, servos, force sensor."""
     import asyncio
 
-    from companion.app_profile import load_app_profile
-    from companion.devices import build_devices
-    from companion.mission import load_mission
+    from companion.mission.phases import load_mission
+    from companion.profiles.app_profile import load_app_profile
+    from companion.runtime.devices import build_devices
 
     try:
         profile = load_app_profile(profile_path)

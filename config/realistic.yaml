@@ -29,7 +29,7 @@ platform:
 arm:
   impedance:
     force_trim_gain_m_n_s: 0.0033
-# Latency compensation and filtering on the controller side (companion.vehicle_control,
+# Latency compensation and filtering on the controller side (companion.control.vehicle_controller,
 # companion.control.state_predictor). Without it the 2 ms old pitch rate in the arm's
 # level-frame joint rate (qd1 - pitch rate) and in the attitude loop, and the 5 ms old
 # velocity in the z and y loops, make the arm, the body and the wall oscillate (~40 Hz).

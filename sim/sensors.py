@@ -185,7 +185,7 @@ class PoseSensorModel:
 
 
 def build_sensor_models(settings: Any, seed: int) -> dict[str, Any]:
-    """The three sensor models from a settings object (``companion.profile.SensorsCfg`` or
+    """The three sensor models from a settings object (``companion.profiles.profile.SensorsCfg`` or
     anything with the same attributes), as SimWorld keyword arguments: ``force_model``,
     ``pose_model``, ``encoder_model``. ``settings.enabled`` false: exact pass-throughs.
     Seeds: ``seed + 11`` (force), ``+ 12`` (pose), ``+ 13`` (encoders)."""

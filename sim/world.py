@@ -12,7 +12,7 @@ It owns
   dropped joint, and after ``servo_command_timeout_s`` without a command (the firmware's
   CAN timeout, 0.1 s by default);
 * the sensor models (pose, joint encoders, force sensor), sampled once per physics step;
-* fault hooks (used by ``companion.fault_injection``): a frozen or NaN force sensor, a
+* fault hooks (used by ``companion.safety.injection``): a frozen or NaN force sensor, a
   dropped joint, servo error codes and temperatures, the autopilot link and battery
   voltage (read by the sim autopilot), the wall's position, an external wrench;
 * the simulation clock ``t_s`` [s] (the plant's clock).
@@ -187,7 +187,7 @@ class SimWorld:
     at z = 0 by default); q0: initial joint angles [rad]. fc_params: the simulated
     autopilot's parameters (default: its model mass and inertia are the plant's, arm
     included). pose_model / encoder_model / force_model: sensor models (default: exact).
-    sensor_settings: optional settings object (``companion.profile.SensorsCfg`` or the same
+    sensor_settings: optional settings object (``companion.profiles.profile.SensorsCfg`` or the same
     attributes) from which :func:`~companion.sim.sensors.build_sensor_models` builds any
     model not given explicitly, seeded with ``sensor_seed``.
     servo_command_timeout_s: the servos zero their command after this long without one

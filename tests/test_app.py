@@ -7,12 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import AppOptions, run_app
-from companion.app_profile import load_app_profile
 from companion.cli import main
-from companion.mission import load_mission
-from companion.profile import CONFIG_DIR
-from companion.recorder import read_log
+from companion.flightlog.recorder import read_log
+from companion.mission.phases import load_mission
+from companion.profiles.app_profile import load_app_profile
+from companion.profiles.profile import CONFIG_DIR
+from companion.runtime.app import AppOptions, run_app
 
 DATA = Path(__file__).parent / "data"
 

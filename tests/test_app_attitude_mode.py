@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import AppOptions, run_app
-from companion.app_profile import load_app_profile
-from companion.mission import load_mission
+from companion.mission.phases import load_mission
+from companion.profiles.app_profile import load_app_profile
+from companion.runtime.app import AppOptions, run_app
 
 ATTITUDE_MODE = ["platform.output_mode=attitude", "platform.rate_hz=250"]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.recorder import read_log
+from companion.flightlog.recorder import read_log
 
 DATA = Path(__file__).parent / "data"
 WATCHDOG_USEC = 400_000  # the app must kick every 0.2 s

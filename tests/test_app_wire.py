@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from companion.app import AppOptions, run_app
-from companion.app_profile import load_app_profile
-from companion.mission import load_mission
-from companion.profile import CONFIG_DIR
+from companion.mission.phases import load_mission
+from companion.profiles.app_profile import load_app_profile
+from companion.profiles.profile import CONFIG_DIR
+from companion.runtime.app import AppOptions, run_app
 
 PHASES = ["preflight", "arm", "takeoff", "goto", "approach", "contact", "release", "retract", "return",
           "land"]

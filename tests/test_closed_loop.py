@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.profile import load_study_profile
+from companion.profiles.profile import load_study_profile
 from companion.study.runner import run_study
 
 MISMATCH = ["plant.tool_mass_kg=0.2", "plant.parameter_error=0.2"]

@@ -23,7 +23,7 @@ from companion.control.rbf_network import (
     random_centres,
 )
 from companion.control.sliding_mode import AxisLaw, ReachingGains, SurfaceGains, axis_terms
-from companion.profile import load_study_profile
+from companion.profiles.profile import load_study_profile
 from companion.sim.arm import ArmParams, ArmPlant
 from companion.sim.contact import WallContact
 from companion.sim.integrators import rk4_step_floats

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from companion.control.arm_controller import ArmMeasurement, ArmReference, ArmSpace
 from companion.control.platform_controller import OutputMode, PlatformReference, PlatformState
 from companion.control.variants import ControllerVariant
-from companion.profile import load_study_profile
+from companion.profiles.profile import load_study_profile
 from companion.study import builders
 
 PROFILE = load_study_profile("coupled")

@@ -1,5 +1,5 @@
 """Per-device backends chosen in the profile: a real MAVLink autopilot link with a simulated
-arm and force sensor, and the wire mode, built by companion.devices and opened for real."""
+arm and force sensor, and the wire mode, built by companion.runtime.devices and opened for real."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import asyncio
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.app_profile import load_app_profile
-from companion.devices import build_devices
 from companion.drivers.base import JointTorqueCommand
-from companion.profile import ProfileError
+from companion.profiles.app_profile import load_app_profile
+from companion.profiles.profile import ProfileError
+from companion.runtime.devices import build_devices
 from companion.sim.quadrotor import QuadrotorPlant
 from companion.sim.vehicle_emulator import VehicleEmulator
 

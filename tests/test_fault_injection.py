@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 
 from companion.drivers.base import AttitudeSetpoint, CommandTimeoutError, FlightMode, JointTorqueCommand
-from companion.fault_injection import FaultInjector
-from companion.faults import validate_fault_args
-from companion.profile import CONFIG_DIR
+from companion.profiles.profile import CONFIG_DIR
+from companion.safety.faults import validate_fault_args
+from companion.safety.injection import FaultInjector
 from companion.sim.backends import SimAutopilot, SimForceSensor, SimJointActuators
 from companion.sim.world import SimWorld
 
@@ -20,7 +20,7 @@ DBC = CONFIG_DIR / "can" / "robotous_rft.dbc"
 
 def faults(*args: str) -> list:  # type: ignore[type-arg]
     """Validated fault models from --fault strings."""
-    from companion.faults import _OneFault
+    from companion.safety.faults import _OneFault
 
     return [_OneFault.model_validate({"fault": e}).fault for e in validate_fault_args(list(args))]
 

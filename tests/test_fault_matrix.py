@@ -15,12 +15,12 @@ from typing import Any
 
 import pytest
 
-from companion.app import App, AppOptions
-from companion.app_profile import load_app_profile
 from companion.cli import main
-from companion.fault_matrix import MATRIX, _log_problems, run_row
-from companion.mission import load_mission
-from companion.recorder import read_log
+from companion.flightlog.recorder import read_log
+from companion.mission.phases import load_mission
+from companion.profiles.app_profile import load_app_profile
+from companion.runtime.app import App, AppOptions
+from companion.study.fault_matrix import MATRIX, _log_problems, run_row
 
 ROW_FIELDS = {"fault", "reaction", "time_to_safe_s", "deadline_s", "force_peak_n", "log_intact", "ok"}
 

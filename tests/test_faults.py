@@ -6,9 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from companion.app_profile import DEFAULT_SIM_PROFILE, AppProfile, load_app_profile
 from companion.cli import main
-from companion.faults import (
+from companion.profiles.app_profile import DEFAULT_SIM_PROFILE, AppProfile, load_app_profile
+from companion.profiles.profile import ProfileError, load_yaml_tree, validate_tree
+from companion.safety.faults import (
     FAULT_KINDS,
     ServoErrorFault,
     check_schedule,
@@ -17,7 +18,6 @@ from companion.faults import (
     start_time,
     validate_fault_args,
 )
-from companion.profile import ProfileError, load_yaml_tree, validate_tree
 
 
 @pytest.mark.parametrize(

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from companion.recorder import EVENTS_TOPIC, read_log
+from companion.flightlog.recorder import EVENTS_TOPIC, read_log
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -55,7 +55,7 @@ def run_on_full_disk(script: str, mount: Path, size_kb: int, *args: str) -> subp
 RECORDER_SCRIPT = textwrap.dedent("""
     import json, logging, os, shutil, sys, time
     from pathlib import Path
-    from companion.recorder import Recorder
+    from companion.flightlog.recorder import Recorder
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     disk, out, filler_kb, free_at_s, limit = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]), \\
         float(sys.argv[4]), int(sys.argv[5])
@@ -170,9 +170,9 @@ def test_a_file_size_limit_is_handled_like_a_full_disk(tmp_path: Path) -> None:
 
 APP_SCRIPT = textwrap.dedent("""
     import json, pathlib, sys
-    from companion.app import AppOptions, run_app
-    from companion.app_profile import load_app_profile
-    from companion.mission import load_mission
+    from companion.runtime.app import AppOptions, run_app
+    from companion.profiles.app_profile import load_app_profile
+    from companion.mission.phases import load_mission
     disk, out = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
     summary_path = disk / "run" / "summary.json"
     real_write_text = pathlib.Path.write_text

@@ -35,7 +35,13 @@ import yaml
 from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 
-from companion.profile import CONFIG_DIR, ProfileError, StudyProfile, load_study_profile, load_yaml_tree
+from companion.profiles.profile import (
+    CONFIG_DIR,
+    ProfileError,
+    StudyProfile,
+    load_study_profile,
+    load_yaml_tree,
+)
 
 #: Every SAMPLE-th mutation also goes through a YAML file and the real loader.
 SAMPLE = int(os.environ.get("FUZZ_PROFILE_SAMPLE", "25"))
@@ -218,8 +224,8 @@ class Subject:
 
 
 def _app_subject(file: str) -> Subject:
-    from companion.app_profile import AppProfile, load_app_profile
-    from companion.profile import validate_tree
+    from companion.profiles.app_profile import AppProfile, load_app_profile
+    from companion.profiles.profile import validate_tree
 
     def tree(tmp: Path) -> dict[str, Any]:
         shipped = CONFIG_DIR / "app" / file
@@ -234,8 +240,8 @@ def _app_subject(file: str) -> Subject:
 
 
 def _mission_subject() -> Subject:
-    from companion.mission import Mission, check_order, load_mission
-    from companion.profile import validate_tree
+    from companion.mission.phases import Mission, check_order, load_mission
+    from companion.profiles.profile import validate_tree
 
     def validate(t: dict[str, Any], src: str) -> Any:
         mission = validate_tree(t, src, Mission)
@@ -249,7 +255,7 @@ def _mission_subject() -> Subject:
 
 
 def _study_subject() -> Subject:
-    from companion.profile import validate_tree
+    from companion.profiles.profile import validate_tree
 
     def tree(_tmp: Path) -> dict[str, Any]:
         return load_yaml_tree(CONFIG_DIR / "scenarios" / "paper-arm.yaml")
@@ -339,7 +345,7 @@ def test_long_every_mutation_through_a_real_file(key: str, tmp_path: Path) -> No
 
 
 def test_the_walk_reaches_list_items_nested_sections_and_defaults() -> None:
-    from companion.mission import Mission
+    from companion.mission.phases import Mission
 
     mission = Mission.model_validate(load_yaml_tree(CONFIG_DIR / "missions" / "everything.yaml"))
     paths = {leaf.dotted for leaf in walk(mission)}
@@ -384,13 +390,13 @@ def test_a_mutated_app_profile_exits_2_with_one_line_and_nothing_runs(
     kind: str, field: str, fragments: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    import companion.app
+    import companion.runtime.app
     from companion.cli import main
 
     def no_flight(*_a: object, **_k: object) -> None:
         raise AssertionError("the app was started with a bad profile")
 
-    monkeypatch.setattr(companion.app, "run_app", no_flight)
+    monkeypatch.setattr(companion.runtime.app, "run_app", no_flight)
     bad = _first_mutation("sim.yaml", tmp_path, kind, field)
     out = tmp_path / "out"
     for argv in (
@@ -409,10 +415,10 @@ def test_a_mutated_app_profile_exits_2_with_one_line_and_nothing_runs(
 def test_a_mutated_mission_and_scenario_exit_2_through_the_cli(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import companion.app
+    import companion.runtime.app
     from companion.cli import main
 
-    monkeypatch.setattr(companion.app, "run_app", lambda *_a, **_k: pytest.fail("flew a bad mission"))
+    monkeypatch.setattr(companion.runtime.app, "run_app", lambda *_a, **_k: pytest.fail("flew a bad mission"))
     out = tmp_path / "out"
     mission = _first_mutation("everything.yaml", tmp_path, "above", "phases.6.profile.1.amplitude_n")
     assert main(["--sim", "--mission", str(mission), "--quiet", "--out", str(out)]) == 2

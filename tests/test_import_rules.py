@@ -1,4 +1,4 @@
-"""The rooms of architecture.md and who may import what, checked on the source files.
+"""The rooms of docs/architecture.md and who may import what, checked on the source files.
 
 import-linter cannot follow this package's layout (``drivers/`` and ``sim/`` are installed
 inside the ``companion`` import package from top-level folders), so the rules are checked
@@ -33,6 +33,33 @@ RULES: dict[str, tuple[Path, tuple[str, ...], tuple[str, ...]]] = {
         ROOT / "drivers" / "can",
         ("companion.drivers.base", "companion.drivers.can", "can", "cantools", "numpy"),
         (),
+    ),
+    # the onboard runtime's rooms
+    "mission": (
+        ROOT / "companion" / "mission",
+        # the mission reads the device protocols (drivers.base), never a driver's internals,
+        # and takes the supervisor's reactions as values
+        ("companion.mission", "companion.control", "companion.profiles", "companion.drivers.base",
+         "companion.safety.supervisor", "pydantic", "yaml"),
+        ("socket", "threading", "subprocess"),
+    ),
+    "safety": (
+        ROOT / "companion" / "safety",
+        # never the app, the loops or the mission; fault injection acts on the simulated world
+        ("companion.safety", "companion.profiles", "companion.drivers.base", "companion.control",
+         "companion.sim", "pydantic", "yaml", "numpy"),
+        ("socket", "threading", "subprocess"),
+    ),
+    "profiles": (
+        ROOT / "companion" / "profiles",
+        # the `faults:` section's schema lives with the fault kinds (companion.safety.faults)
+        ("companion.profiles", "companion.safety.faults", "pydantic", "pydantic_core", "yaml"),
+        ("asyncio", "socket", "threading", "subprocess"),
+    ),
+    "flightlog": (
+        ROOT / "companion" / "flightlog",
+        ("companion.flightlog", "mcap", "numpy", "matplotlib", "zstandard", "lz4"),
+        ("asyncio", "socket", "subprocess"),
     ),
     "sim": (
         ROOT / "sim",
@@ -82,6 +109,41 @@ def test_room_imports_only_what_it_may(room: str) -> None:
                 continue
             problems.append(f"{path.relative_to(ROOT)} imports {name}")
     assert not problems, "\n".join(problems)
+
+
+# pieces the loops call every tick: no clock, no I/O, no device but its protocol types
+PURE = [
+    ROOT / "companion" / "mission" / "contact.py",
+    ROOT / "companion" / "safety" / "supervisor.py",
+    ROOT / "companion" / "safety" / "torque_guard.py",
+    ROOT / "companion" / "control",
+]
+IO_MODULES = ("asyncio", "time", "socket", "threading", "os", "io", "subprocess", "logging",
+              "companion.drivers.mavlink", "companion.drivers.can", "companion.runtime", "companion.sim",
+              "pymavlink", "can", "mcap")
+
+
+@pytest.mark.parametrize("target", PURE, ids=lambda p: str(p.relative_to(ROOT)))
+def test_the_pure_pieces_import_no_io(target: Path) -> None:
+    problems = [
+        f"{path.relative_to(ROOT)} imports {name}"
+        for path in _files(target)
+        for name in _imports(path)
+        if any(name == m or name.startswith(m + ".") for m in IO_MODULES)
+    ]
+    assert not problems, "\n".join(problems)
+
+
+def test_only_the_runtime_and_the_studies_import_the_app() -> None:
+    offenders = [
+        str(p.relative_to(ROOT))
+        for p in sorted((ROOT / "companion").rglob("*.py"))
+        if any(n.startswith("companion.runtime") for n in _imports(p))
+        and not p.is_relative_to(ROOT / "companion" / "runtime")
+        and not p.is_relative_to(ROOT / "companion" / "study")
+        and p.name != "cli.py"
+    ]
+    assert offenders == []
 
 
 def test_the_plant_never_imports_the_controllers() -> None:

@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.app_profile import load_app_profile
+from companion.control.vehicle_controller import Pose
+from companion.profiles.app_profile import load_app_profile
 from companion.sim.arm import ArmParams, ArmPlant
 from companion.study import builders
-from companion.vehicle_control import Pose
 
 angles = st.floats(-2.5, 2.5)
 torques = st.floats(-5.0, 5.0)

@@ -8,8 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from companion.mission import ForceProfile, HoldSegment, RampSegment, SineSegment, StepSegment, load_mission
-from companion.profile import ProfileError
+from companion.mission.phases import (
+    ForceProfile,
+    HoldSegment,
+    RampSegment,
+    SineSegment,
+    StepSegment,
+    load_mission,
+)
+from companion.profiles.profile import ProfileError
 
 BASE = """
 name: t

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
-from companion.profile import CONFIG_DIR, ProfileError, load_study_profile, scenario_names
+from companion.profiles.profile import CONFIG_DIR, ProfileError, load_study_profile, scenario_names
 
 REQUIRED_METRICS = {
     "force_error_rms_n",

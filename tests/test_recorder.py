@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from companion.log_tools import export_csv, plot_log
-from companion.recorder import EVENTS_TOPIC, Recorder, read_log
+from companion.flightlog.recorder import EVENTS_TOPIC, Recorder, read_log
+from companion.flightlog.tools import export_csv, plot_log
 
 
 class FakeClock:
@@ -135,7 +135,7 @@ _KILL_CHILD = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from companion.recorder import Recorder
+    from companion.flightlog.recorder import Recorder
     rec = Recorder(Path(sys.argv[1]), flush_interval_s=float(sys.argv[2]))
     ch = rec.channel("/loop", ["i", "x"])
     print("ready", flush=True)
@@ -196,7 +196,7 @@ def test_write_failure_is_counted_and_recovers(
     ch = rec.channel("/x", ["v"])
     real_write = rec._file.write
     monkeypatch.setattr(rec._file, "write", _enospc)
-    caplog.set_level(logging.WARNING, logger="companion.recorder")
+    caplog.set_level(logging.WARNING, logger="companion.flightlog.recorder")
     t = 0.0
     for _interval in range(5):  # five failing flush intervals: no exception reaches the loop
         for _ in range(20):

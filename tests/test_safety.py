@@ -7,10 +7,17 @@ import math
 
 import pytest
 
-from companion.app_profile import GeofenceCfg, SafetyCfg, SafetyReactions
 from companion.drivers.base import FlightMode
-from companion.mission_runner import MissionRunner
-from companion.safety import HANDED_OVER, Fault, HealthSample, PlatformAction, Reaction, SafetySupervisor
+from companion.mission.runner import MissionRunner
+from companion.profiles.app_profile import GeofenceCfg, SafetyCfg, SafetyReactions
+from companion.safety.supervisor import (
+    HANDED_OVER,
+    Fault,
+    HealthSample,
+    PlatformAction,
+    Reaction,
+    SafetySupervisor,
+)
 
 LIMITS_C = (80.0, 80.0, 80.0)
 

@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from companion.scheduler import Scheduler
+from companion.runtime.scheduler import Scheduler
 
 
 def _run(scheduler: Scheduler, seconds: float) -> None:

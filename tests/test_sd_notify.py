@@ -1,4 +1,4 @@
-"""companion.sd_notify against a real AF_UNIX datagram socket, as systemd would bind it."""
+"""companion.runtime.sd_notify against a real AF_UNIX datagram socket, as systemd would bind it."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.sd_notify import Notifier
+from companion.runtime.sd_notify import Notifier
 
 
 @pytest.fixture

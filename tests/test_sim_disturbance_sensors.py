@@ -279,7 +279,7 @@ def test_pose_sensor_attitude_wander_and_rate_bias() -> None:
 
 
 def test_build_sensor_models_from_settings() -> None:
-    from companion.profile import load_study_profile
+    from companion.profiles.profile import load_study_profile
     from companion.sim.sensors import ForceSensorModel, build_sensor_models
 
     off = build_sensor_models(load_study_profile("coupled").sensors, 1)

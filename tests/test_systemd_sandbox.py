@@ -4,7 +4,7 @@ systemd is not PID 1 on a development machine or in CI, so the unit cannot simpl
 started. These tests rebuild the parts of its sandbox that could break CPython or a
 library, and run a probe of the stack (imports, numpy/BLAS threads, pydantic-core, ctypes
 callbacks, asyncio UDP on localhost, netlink, python-can, mlockall, the timerfd
-scheduler sending WATCHDOG=1 through companion.sd_notify) inside them:
+scheduler sending WATCHDOG=1 through companion.runtime.sd_notify) inside them:
 
 * MemoryDenyWriteExecute=yes, twice: as systemd 252 (Raspberry Pi OS bookworm) does it, a
   seccomp filter (mmap with PROT_WRITE|PROT_EXEC, mprotect/pkey_mprotect with PROT_EXEC,
@@ -51,7 +51,7 @@ def imports():
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import common, ardupilotmega
     import can.interfaces.socketcan, can.interfaces.virtual
-    import companion.sd_notify, companion.scheduler
+    import companion.runtime.sd_notify, companion.runtime.scheduler
     return numpy.__version__
 check("imports", imports)
 
@@ -128,8 +128,8 @@ def mlockall():
 check("mlockall", mlockall)
 
 def scheduler_and_watchdog():
-    from companion.scheduler import Scheduler, timerfd_available
-    from companion.sd_notify import Notifier
+    from companion.runtime.scheduler import Scheduler, timerfd_available
+    from companion.runtime.sd_notify import Notifier
     assert timerfd_available(), "timerfd via ctypes unavailable"
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sd:
         sd.bind("\0companion-probe-" + str(os.getpid()))

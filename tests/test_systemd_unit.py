@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.sd_notify import Notifier
+from companion.runtime.sd_notify import Notifier
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = ROOT / "systemd" / "companion.service"

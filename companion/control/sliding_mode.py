@@ -7,7 +7,7 @@ Sign convention used everywhere in ``companion.control``: the error is
 ``vartheta = eta_d - eta`` (Eq. 41) and so its sliding variable is ``r = -s``; its control
 ``F = Delta_hat + K(r)`` (Eq. 49) is the same law as ``F = Delta_hat - K(s)`` here.
 
-Readings taken (``shared/design/paper-notes.md``):
+Readings taken (the README's "Readings of the paper"):
 
 * Eqs. 16, 17, 19, 23, 43: the spurious ``sgn(e)`` factor is dropped,
   ``d/dt(|e|^p sgn e) = p |e|^(p-1) e_dot`` (erratum 3).

@@ -33,7 +33,8 @@ from companion.control.sliding_mode import ReachingGains, SurfaceGains
 from companion.control.state_predictor import PosePredictor, PredictorConfig
 from companion.control.trajectory import quintic_blend
 from companion.control.variants import ControllerVariant
-from companion.profile import (
+from companion.control.vehicle_controller import VehicleController
+from companion.profiles.profile import (
     ArmControl,
     AxisCfg,
     ContactCfg,
@@ -48,7 +49,6 @@ from companion.profile import (
 from companion.sim.arm import ArmParams
 from companion.sim.disturbance import perturb_params
 from companion.sim.quadrotor import QuadrotorParams
-from companion.vehicle_control import VehicleController
 
 
 class ControlProfile(Protocol):
@@ -155,7 +155,7 @@ def build_impedance(profile: ControlProfile) -> ImpedanceOuterLoop:
 
 
 def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVariant) -> VehicleController:
-    """Platform and arm laws with their coupling (companion.vehicle_control), and the pose
+    """Platform and arm laws with their coupling (companion.control.vehicle_controller), and the pose
     predictor when ``estimation.enabled``."""
     v = profile.vehicle
     est = profile.estimation

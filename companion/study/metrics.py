@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.profile import StudyProfile
+from companion.profiles.profile import StudyProfile
 
 
 def _rms(values: np.ndarray) -> float:

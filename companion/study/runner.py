@@ -23,7 +23,8 @@ from companion.control.platform_controller import (
     PlatformState,
 )
 from companion.control.trajectory import QuinticSegment, quintic_blend
-from companion.profile import StudyProfile
+from companion.control.vehicle_controller import ContactTarget, Pose
+from companion.profiles.profile import StudyProfile
 from companion.sim.arm import ArmPlant
 from companion.sim.contact import WallContact
 from companion.sim.coupled import CoupledPlant
@@ -37,7 +38,6 @@ from companion.sim.sensors import (
 )
 from companion.study import builders
 from companion.study.metrics import compute_metrics
-from companion.vehicle_control import ContactTarget, Pose
 
 Progress = Callable[[float], None]
 Triple = tuple[float, float, float]
@@ -316,7 +316,7 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Arm under the quadrotor (``CoupledPlant``): fly, approach, press, hold, release.
 
-    The coupling logic is :class:`companion.vehicle_control.VehicleController` (the same
+    The coupling logic is :class:`companion.control.vehicle_controller.VehicleController` (the same
     class the onboard app runs); see its module docstring. Per arm period: one pose sample,
     :meth:`~VehicleController.estimate` (latency compensation when ``estimation.enabled``),
     the arm step, and :meth:`~VehicleController.rotor_torque` (the arm's reaction cancelled

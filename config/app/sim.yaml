@@ -15,7 +15,7 @@ devices:
   autopilot: {backend: sim}
   joints: {backend: sim}
   force_sensor: {backend: sim}
-safety:                      # companion.safety; every field: app_profile.SafetyCfg
+safety:                      # companion.safety.supervisor; every field: app_profile.SafetyCfg
   telemetry_timeout_s: 0.02  # the sim autopilot's state comes every physics step (1 kHz)
   battery_min_v: 14.0        # 4S pack
   geofence: {min_m: [-1.0, -1.0, -0.5], max_m: [2.5, 1.0, 4.0]}

@@ -27,7 +27,15 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from companion.control.trajectory import quintic_blend
-from companion.profile import CONFIG_DIR, ProfileError, Strict, Vec3, _f, load_yaml_tree, validate_tree
+from companion.profiles.profile import (
+    CONFIG_DIR,
+    ProfileError,
+    Strict,
+    Vec3,
+    _f,
+    load_yaml_tree,
+    validate_tree,
+)
 
 MISSION_DIR = CONFIG_DIR / "missions"
 

@@ -1,4 +1,4 @@
-"""Applies a fault schedule (``companion.faults``) to the simulation, tick by tick.
+"""Applies a fault schedule (``companion.safety.faults``) to the simulation, tick by tick.
 
 The app calls :meth:`FaultInjector.tick` once per physics step (simulation only). Each
 fault starts when its time comes and is undone when its ``duration_s`` has passed.
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from companion.control.trajectory import quintic_blend
 from companion.drivers.base import FlightMode
-from companion.faults import (
+from companion.safety.faults import (
     ArmOverrunFault,
     BatteryLowFault,
     ContactForceFault,

@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING
 from companion.drivers.base import FlightMode
 
 if TYPE_CHECKING:
-    from companion.app_profile import SafetyCfg
+    from companion.profiles.app_profile import SafetyCfg
 
 Triple = tuple[float, float, float]
 

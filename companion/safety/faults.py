@@ -11,7 +11,7 @@ null: to the end of the flight) and the kind's own parameters::
 On the command line: ``--fault KIND@T[:DURATION][,KEY=VALUE...]`` with ``T`` in seconds
 or ``PHASE+SECONDS``, e.g. ``--fault servo_error@contact+2:1,joint=2,code=3``.
 
-The kinds and what each does in the simulation (``companion.fault_injection`` applies
+The kinds and what each does in the simulation (``companion.safety.injection`` applies
 them, in-process or through the wire emulators):
 
 ==========================  ====================================================================
@@ -43,7 +43,7 @@ from typing import Annotated, Any, ClassVar, Literal, get_args
 import yaml
 from pydantic import Field, model_validator
 
-from companion.profile import ProfileError, Strict, Vec3, _f, validate_tree
+from companion.profiles.profile import ProfileError, Strict, Vec3, _f, validate_tree
 
 PhaseName = Literal[
     "preflight", "arm", "takeoff", "goto", "approach", "contact", "release", "retract", "return", "land"

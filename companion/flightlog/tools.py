@@ -1,6 +1,6 @@
 """Offline tools on recorder logs: CSV export and figures (``companion log export``, ``companion plot``).
 
-Both read with :func:`companion.recorder.read_log`, so they also work on the log of a flight
+Both read with :func:`companion.flightlog.recorder.read_log`, so they also work on the log of a flight
 whose process was killed (up to the truncated tail).
 """
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.recorder import EVENTS_TOPIC, read_log
+from companion.flightlog.recorder import EVENTS_TOPIC, read_log
 
 __all__ = ["export_csv", "plot_log", "topic_file_stem"]
 

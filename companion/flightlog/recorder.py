@@ -2,7 +2,7 @@
 
 Every topic is a JSON-schema channel (schema encoding ``jsonschema``, message encoding ``json``)
 whose messages are flat records ``{"t_s": ..., "q1": ..., ...}``, so the log opens in Foxglove
-and PlotJuggler without any custom schema, and ``companion.log_tools`` turns it into CSV and
+and PlotJuggler without any custom schema, and ``companion.flightlog.tools`` turns it into CSV and
 figures.
 
 Threads and cost

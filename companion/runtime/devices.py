@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from companion.app_profile import (
+from companion.drivers.base import Autopilot, ForceSensor, JointActuators
+from companion.profiles.app_profile import (
     AppProfile,
     CanForceDevice,
     CanJointsDevice,
@@ -28,8 +29,7 @@ from companion.app_profile import (
     ServoCfg,
     SimDevice,
 )
-from companion.drivers.base import Autopilot, ForceSensor, JointActuators
-from companion.profile import CONFIG_DIR
+from companion.profiles.profile import CONFIG_DIR
 
 if TYPE_CHECKING:
     from companion.sim.world import SimWorld

@@ -16,8 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
-from companion.faults import InjectedFault
-from companion.profile import (
+from companion.profiles.profile import (
     CONFIG_DIR,
     ArmControl,
     EstimationCfg,
@@ -33,6 +32,7 @@ from companion.profile import (
     load_yaml_tree,
     validate_tree,
 )
+from companion.safety.faults import InjectedFault
 
 APP_DIR = CONFIG_DIR / "app"
 DEFAULT_SIM_PROFILE = APP_DIR / "sim.yaml"
@@ -145,7 +145,7 @@ class GeofenceCfg(Strict):
 
 
 class SafetyCfg(Strict):
-    """The safety supervisor's limits (companion.safety) and the fault reactions' timing."""
+    """The safety supervisor's limits (companion.safety.supervisor) and the fault reactions' timing."""
 
     force_to_zero_s: float = _f(0.02, unit="s", gt=0.001, le=0.5,
                                 doc="after a fault the contact force is below 0.5 N within this")

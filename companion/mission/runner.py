@@ -6,7 +6,7 @@ that need the autopilot (arm, land) await its commands. On a timeout (``on_timeo
 abort``), a fault or a stop request the mission ends in the safe sequence: ramp the force
 to zero, retract the arm, then hold or land.
 
-A fault comes from the safety supervisor as a :class:`~companion.safety.Reaction`: the arm
+A fault comes from the safety supervisor as a :class:`~companion.safety.supervisor.Reaction`: the arm
 loop has already started it (the force to zero and the tool off the wall, a failed joint
 switched off, platform commands stopped); the safe sequence finishes it: retract, and the
 reaction's platform action (the autopilot told to land or hold, at once or after
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from companion.control.arm_kinematics import PlanarArmKinematics
-from companion.control.trajectory import QuinticSegment, quintic_blend
+from companion.control.trajectory import QuinticSegment
 from companion.drivers.base import (
     Autopilot,
     CommandTimeoutError,
@@ -35,11 +35,11 @@ from companion.drivers.base import (
     JointActuators,
     LinkLostError,
 )
-from companion.mission import (
+from companion.mission.contact import ContactState
+from companion.mission.phases import (
     ApproachPhase,
     ArmPhase,
     ContactPhase,
-    ForceProfile,
     GotoPhase,
     HoldSegment,
     LandPhase,
@@ -50,7 +50,7 @@ from companion.mission import (
     ReturnPhase,
     TakeoffPhase,
 )
-from companion.safety import PlatformAction, Reaction
+from companion.safety.supervisor import PlatformAction, Reaction
 
 log = logging.getLogger(__name__)
 Triple = tuple[float, float, float]
@@ -77,42 +77,10 @@ class Setpoints:
     yaw_rad: float = 0.0
     arm_mode: ArmMode = ArmMode.OFF
     arm_path: QuinticSegment | None = None  # level-frame joint angles [rad]
-    wall_x_m: float = math.nan  # world x of the wall, fixed when the approach ends
-    tool_target: Triple = (math.nan, math.nan, math.nan)
-    force_profile: ForceProfile | None = None
-    force_t0: float = 0.0
-    release_from_n: float = 0.0
-    release_t0: float = math.nan
-    release_s: float = 1.0
-    in_hold_segment: bool = False
+    contact: ContactState = field(default_factory=ContactState)  # the contact phase's own state
     phase: str = "idle"
-    # after the force is released, the tool backs off the wall in task space before the
-    # joint-space retract (a joint path starts along the wall, and the body's motion
-    # would bump the tool back into it)
-    backoff_t0: float = math.nan
-    backoff_s: float = 0.5
-    backoff_m: float = 0.02
-    # guarded move to the wall (ContactPhase.touch_*): the arm loop sets `touched` and
-    # `force_t0` when the force first reaches `touch_force_n`
-    touched: bool = True
-    touch_t0: float = 0.0
-    touch_force_n: float = 0.3
-    touch_speed_m_s: float = 0.01
-    touch_travel_m: float = 0.03
     # joints switched off by the safety supervisor: the arm loop sends them zero torque
     torque_off_joints: set[int] = field(default_factory=set)
-
-    def search_advance(self, t: float) -> float:
-        """How far [m] past the assumed wall the tool's target has moved in the search at ``t``."""
-        if self.touched:
-            return 0.0
-        return min(self.touch_travel_m, self.touch_speed_m_s * max(0.0, t - self.touch_t0))
-
-    def wall_backoff(self, t: float) -> float:
-        """How far [m] the tool's wall target is pulled back from the wall at ``t``."""
-        if math.isnan(self.backoff_t0):
-            return 0.0
-        return self.backoff_m * quintic_blend(t, self.backoff_t0, self.backoff_s)[0]
 
     def platform_reference(self, t: float) -> tuple[Triple, Triple, Triple]:
         assert self.platform_path is not None
@@ -120,13 +88,10 @@ class Setpoints:
         return (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2])
 
     def desired_force(self, t: float) -> tuple[float, float]:
-        """Desired contact force [N] and rate [N/s] at ``t``."""
-        if not math.isnan(self.release_t0):
-            b, bd, _ = quintic_blend(t, self.release_t0, self.release_s)
-            return self.release_from_n * (1.0 - b), -self.release_from_n * bd
-        if self.force_profile is None or not self.touched:
+        """Desired contact force [N] and rate [N/s] at ``t`` (zero outside a contact)."""
+        if self.arm_mode is not ArmMode.CONTACT:
             return 0.0, 0.0
-        return self.force_profile.sample(t - self.force_t0)
+        return self.contact.desired_force(t)
 
 
 @dataclass
@@ -322,45 +287,38 @@ class MissionRunner:
 
         await self._wait_until(reached)
         # the wall is where the tool reached it; fixed in the world from now on
-        self.setpoints.wall_x_m = self.obs.arm_base_x_m + phase.target[0]
-        self.setpoints.tool_target = phase.target
+        self.setpoints.contact.wall_x_m = self.obs.arm_base_x_m + phase.target[0]
+        self.setpoints.contact.tool_target = phase.target
 
     async def _phase_contact(self, phase: ContactPhase) -> None:
         profile = phase.force_profile()
         sp = self.setpoints
-        sp.force_profile = profile
-        sp.release_t0 = math.nan
-        sp.touch_force_n = phase.touch_force_n
-        sp.touch_speed_m_s = phase.touch_speed_m_s
-        sp.touch_travel_m = phase.touch_travel_m
-        sp.touch_t0 = sp.force_t0 = self.clock.now()
-        sp.touched = False
+        c = sp.contact
+        c.start(self.clock.now(), profile, phase.touch_force_n, phase.touch_speed_m_s, phase.touch_travel_m)
         sp.arm_mode = ArmMode.CONTACT
         self.contact_limits = (phase.max_force_n, phase.max_penetration_m)
-        search_end = sp.touch_t0 + phase.touch_travel_m / phase.touch_speed_m_s
-        await self._wait_until(lambda: sp.touched or self.clock.now() >= search_end)
+        search_end = c.touch_t0 + phase.touch_travel_m / phase.touch_speed_m_s
+        await self._wait_until(lambda: c.touched or self.clock.now() >= search_end)
         if self._fault is not None:  # a fault reaction stopped the search
             raise MissionAborted(self._fault)
-        if not sp.touched:
+        if not c.touched:
             raise MissionAborted(f"no wall within {phase.touch_travel_m * 1e3:g} mm of where it was assumed")
-        self.event("contact", f"touched the wall at {sp.wall_x_m:.4f} m")
+        self.event("contact", f"touched the wall at {c.wall_x_m:.4f} m")
 
         def done() -> bool:
-            t = self.clock.now() - sp.force_t0
-            sp.in_hold_segment = isinstance(profile.segment_at(t), HoldSegment)
+            t = self.clock.now() - c.force_t0
+            c.in_hold_segment = isinstance(profile.segment_at(t), HoldSegment)
             return t >= profile.duration_s
 
         await self._wait_until(done)
-        sp.in_hold_segment = False
+        c.in_hold_segment = False
 
     async def _release(self, duration_s: float) -> None:
         sp = self.setpoints
         if sp.arm_mode is not ArmMode.CONTACT:
             return
         now = self.clock.now()
-        sp.release_from_n = sp.desired_force(now)[0]
-        sp.release_t0 = now
-        sp.release_s = duration_s
+        sp.contact.start_release(now, duration_s)
         end = now + duration_s
         await self._wait_until(lambda: self.clock.now() >= end)
 
@@ -369,11 +327,12 @@ class MissionRunner:
 
     async def _retract(self, joints: Triple, duration_s: float) -> None:
         sp = self.setpoints
+        c = sp.contact
         if sp.arm_mode is ArmMode.CONTACT:  # released: back off the wall first
-            if math.isnan(sp.backoff_t0):  # (a fault reaction starts its own from the arm loop)
-                sp.release_from_n = 0.0
-                sp.backoff_t0 = self.clock.now()
-            end = sp.backoff_t0 + sp.backoff_s
+            if math.isnan(c.backoff_t0):  # (a fault reaction starts its own from the arm loop)
+                c.release_from_n = 0.0
+                c.backoff_t0 = self.clock.now()
+            end = c.backoff_t0 + c.backoff_s
             await self._wait_until(lambda: self.clock.now() >= end)
         now = self.clock.now()
         path = sp.arm_path
@@ -385,9 +344,7 @@ class MissionRunner:
             return
         sp.arm_path = QuinticSegment(now, duration_s, self.obs.q_level, joints)
         sp.arm_mode = ArmMode.JOINT
-        sp.force_profile = None
-        sp.release_t0 = math.nan
-        sp.backoff_t0 = math.nan
+        c.end()
         end = now + duration_s
         await self._wait_until(lambda: self.clock.now() >= end)
 
@@ -428,12 +385,13 @@ class MissionRunner:
         """The arm part of the safe sequence; ``arm_done`` set at its end, whatever happens."""
         sp = self.setpoints
         try:
-            if sp.arm_mode is ArmMode.CONTACT and math.isnan(sp.backoff_t0):
+            c = sp.contact
+            if sp.arm_mode is ArmMode.CONTACT and math.isnan(c.backoff_t0):
                 self.event("safe", f"{reason}: force to zero over {self.stop_release_s:g} s")
                 await self._release(self.stop_release_s)
             elif sp.arm_mode is ArmMode.CONTACT:
-                self.event("safe", f"{reason}: force to zero in {sp.release_s * 1e3:.0f} ms, tool "
-                                   f"{sp.backoff_m * 1e3:.0f} mm off the wall in {sp.backoff_s:g} s")
+                self.event("safe", f"{reason}: force to zero in {c.release_s * 1e3:.0f} ms, tool "
+                                   f"{c.backoff_m * 1e3:.0f} mm off the wall in {c.backoff_s:g} s")
             if sp.arm_mode in (ArmMode.CONTACT, ArmMode.JOINT):
                 self.event("safe", f"retract the arm over {self.stop_retract_s:g} s")
                 await self._retract(self.stow, self.stop_retract_s)

@@ -42,14 +42,14 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from companion.app import App, AppOptions
-from companion.app_profile import AppProfile, load_app_profile
-from companion.mission import Mission, load_mission
-from companion.mission_runner import ArmMode
-from companion.profile import ProfileError
-from companion.recorder import read_log
-from companion.safety import HANDED_OVER, Fault
-from companion.scheduler import new_event_loop
+from companion.flightlog.recorder import read_log
+from companion.mission.phases import Mission, load_mission
+from companion.mission.runner import ArmMode
+from companion.profiles.app_profile import AppProfile, load_app_profile
+from companion.profiles.profile import ProfileError
+from companion.runtime.app import App, AppOptions
+from companion.runtime.scheduler import new_event_loop
+from companion.safety.supervisor import HANDED_OVER, Fault
 
 MATRIX_MISSION = "fault-matrix"
 FAULT_AT_S = 1.5  # into the contact phase [s]
@@ -122,7 +122,7 @@ def _overrun_detection_periods(streak: int, factor: int, lasting_periods: float)
 def reaction_bound_s(kind: str, profile: AppProfile) -> float:
     """How long after detection the reaction must have reached the safe state [s]: the
     force off within ``safety.force_to_zero_s``; where the platform is handed over
-    (``companion.safety.HANDED_OVER``) the arm folded within ``safety.quick_retract_s``,
+    (``companion.safety.supervisor.HANDED_OVER``) the arm folded within ``safety.quick_retract_s``,
     since the companion no longer keeps the body itself off the wall."""
     if MATRIX[kind][1].value in HANDED_OVER:
         return max(profile.safety.force_to_zero_s, profile.safety.quick_retract_s)
@@ -188,23 +188,13 @@ class _Probe:
         world = app.devices.world
         assert world is not None
         contact = sp.arm_mode is ArmMode.CONTACT
-        if contact and (sp.desired_force(t)[0] != 0.0 or math.isnan(sp.backoff_t0)):
+        if contact and (sp.desired_force(t)[0] != 0.0 or math.isnan(sp.contact.backoff_t0)):
             return False
         if world.plant.contact_force_n >= SAFE_FORCE_N:
             return False
         if self.joint is not None and world.applied_joint_torque_nm[self.joint] != 0.0:
             return False
         return not (MATRIX[self.kind][1].value in HANDED_OVER and sp.platform_active)
-
-
-class _ProbedApp(App):
-    """The app with a probe called after every lockstep tick."""
-
-    probe: _Probe
-
-    def _lockstep_tick(self, t: float) -> None:
-        super()._lockstep_tick(t)
-        self.probe.sample(self, t)
 
 
 def _log_problems(path: Path, summary: dict[str, Any], reaction_t: float | None, kind: str) -> list[str]:
@@ -253,10 +243,10 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     loop = new_event_loop()
     problems: list[str] = []
     summary: dict[str, Any] = {}
-    app: _ProbedApp | None = None
+    probe = _Probe(kind, spec)
     try:
-        app = _ProbedApp(profile, mission, AppOptions(speed=math.inf, out_dir=out_dir, status=False))
-        app.probe = _Probe(kind, spec)
+        app = App(profile, mission, AppOptions(speed=math.inf, out_dir=out_dir, status=False))
+        app.after_physics_tick.append(lambda t: probe.sample(app, t))
         summary = loop.run_until_complete(app.run())
     except Exception as err:  # the row reports it: an unhandled exception fails the row
         problems.append(f"unhandled exception: {err!r}")
@@ -268,7 +258,6 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     reaction = f"{first['fault']}: {first['reaction']}" if first else "none"
     if detected != expected.value:
         problems.append(f"expected the supervisor to report {expected.value}, got {detected or 'nothing'}")
-    probe = app.probe if app is not None else _Probe(kind, spec)
     time_to_safe = None
     if math.isnan(probe.onset_t):
         problems.append("the fault never reached its limit")
