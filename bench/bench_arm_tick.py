@@ -54,7 +54,8 @@ def main() -> int:
     for exe in exes:
         p50 = statistics.median(r[0] for r in results[exe])
         p99 = statistics.median(r[1] for r in results[exe])
-        print(f"  {exe}: arm tick p50 {p50:.1f} us, p99 {p99:.1f} us, p50 ratio to the first {p50 / first:.3f}")
+        print(f"  {exe}: arm tick p50 {p50:.1f} us, p99 {p99:.1f} us, "
+              f"p50 ratio to the first {p50 / first:.3f}")
     return 0
 
 

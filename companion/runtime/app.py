@@ -132,8 +132,9 @@ class App:
             if d.world is None:
                 raise ValueError("faults: fault injection needs a simulated world")
             self.injector = FaultInjector(profile.faults, d.world, d.emulators, self._event)
-        self.status = StatusLine(self.runner, self.clock.now, profile.app.status_rate_hz,
-                                 lambda: self._timings(), options.status_stream, options.status)
+        self.status = StatusLine(self.runner.setpoints, self.runner.obs, self.clock.now,
+                                 profile.app.status_rate_hz, lambda: self._timings(), options.status_stream,
+                                 options.status)
         exchange = LoopExchange()
         rotors = RotorOutput(self.control, d.autopilot, self.runner.setpoints, exchange)
         self.watchdog = LoopWatchdog(options.notifier)
@@ -308,6 +309,7 @@ class App:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
                     aloop.remove_signal_handler(sig)
+            self.status.close()
             if self.options.notifier is not None:
                 self.options.notifier.stopping("flight over")
             self._stop.set()
