@@ -1,4 +1,4 @@
-"""The joint predictor across the servos' one-period command delay (vehicle_control):
+"""The joint predictor across the servos' one-period command delay (VehicleController.predict_joints):
 the cofactor forward dynamics against the mass matrix, and one predicted period against
 the arm plant (an independent model: sim/arm.py) integrated over that period."""
 

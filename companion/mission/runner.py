@@ -1,6 +1,6 @@
 """Runs a mission: phases in order, each with its entry action, exit condition and timeout.
 
-The fixed-rate loops (app.py) read :class:`Setpoints` every tick; the mission task
+The fixed-rate loops (companion.runtime) read :class:`Setpoints` every tick; the mission task
 changes them phase by phase and waits on the app's clock for each exit condition. Phases
 that need the autopilot (arm, land) await its commands. On a timeout (``on_timeout:
 abort``), a fault or a stop request the mission ends in the safe sequence: ramp the force
