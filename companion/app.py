@@ -30,7 +30,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import json
 import math
 import signal
 import sys
@@ -60,6 +59,7 @@ from companion.faults import check_schedule
 from companion.mission import Mission
 from companion.mission_runner import ArmMode, MissionResult, MissionRunner
 from companion.recorder import Recorder
+from companion.run_dirs import write_json_atomic
 from companion.safety import Fault, HealthSample, Reaction, SafetySupervisor
 from companion.scheduler import (
     FixedRateLoop,
@@ -758,7 +758,7 @@ class App:
             self.recorder.close()
         summary = self._summary(time.monotonic() - started, self.clock.now() - sim_started)
         try:
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            write_json_atomic(self.out_dir / "summary.json", summary)  # temp file + rename
         except OSError as err:  # a full disk: the flight is over and safe; say so, do not crash
             print(f"companion: warning: summary.json not written: {err}", file=sys.stderr)
         return summary

@@ -2,7 +2,7 @@
 
     companion scenario SCENARIO [--controller NAME] [--seed N] [--set KEY=VALUE ...]
                                 [--out DIR] [--compare NAME,NAME,...] [--no-plots] [--quiet]
-    companion scenario faults [--out DIR] [--set KEY=VALUE ...]   # the fault matrix
+    companion scenario faults [--out DIR] [--jobs N] [--quiet] [--set KEY=VALUE ...]   # the fault matrix
 
 Offline studies run as fast as the machine allows. Bad input (unknown scenario or
 controller, a ``--set`` key that does not exist, a value of the wrong type or out of
@@ -21,6 +21,9 @@ from companion.control.variants import ControllerVariant
 from companion.profile import ProfileError, StudyProfile, load_study_profile, scenario_names
 
 EXIT_USAGE = 2
+FLIGHT_MARKERS = ("flight.mcap", "summary.json")  # a folder holding these holds a flight
+STUDY_MARKERS = ("metrics.json",)
+FAULTS_MARKERS = ("faults.json",)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -74,12 +77,30 @@ def build_parser() -> argparse.ArgumentParser:
     plot = sub.add_parser("plot", help="figures of a flight log (PNG)")
     plot.add_argument("log", type=Path)
     plot.add_argument("--out", type=Path, dest="plot_out", help="folder (default: next to the log)")
+    plot.add_argument(
+        "--mission", dest="plot_mission",
+        help="mission whose force limits to draw (default: the one named in summary.json beside the log)",
+    )
     logp = sub.add_parser("log", help="flight-log tools")
     logsub = logp.add_subparsers(dest="log_command")
     export = logsub.add_parser("export", help="export a flight log")
     export.add_argument("log", type=Path)
     export.add_argument("--csv", action="store_true", required=True, help="one CSV per topic")
     export.add_argument("--out", type=Path, dest="export_out", help="folder (default: next to the log)")
+    inst = sub.add_parser(
+        "install-service", help="write the systemd unit, sysusers/tmpfiles files, /etc/companion/profile.yaml"
+    )
+    inst.add_argument("--root", type=Path, default=Path("/"), help="install under this root (default: /)")
+    inst.add_argument(
+        "--profile", dest="service_profile", default="shipped:app/onboard-example.yaml",
+        help="profile to install as etc/companion/profile.yaml (default: shipped:app/onboard-example.yaml)",
+    )
+    inst.add_argument(
+        "--exec", type=Path, dest="exec_path",
+        help="the `companion` script for ExecStart= (default: this install's)",
+    )
+    inst.add_argument("--group", default="companion", help="group reading the profile (default: companion)")
+    inst.add_argument("--force", action="store_true", help="replace an existing etc/companion/profile.yaml")
     sc = sub.add_parser("scenario", help="run a simulation study (the paper's Section 5 and more)")
     sc.add_argument(
         "scenario",
@@ -127,8 +148,13 @@ def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
 def run_scenario(args: argparse.Namespace) -> int:
     if args.scenario == "faults":
         from companion.fault_matrix import run_matrix_command
+        from companion.run_dirs import RunDirError, claim_run_dir
 
-        return run_matrix_command(args.out, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
+        try:
+            with claim_run_dir(args.out, Path("runs") / "faults", FAULTS_MARKERS) as out_dir:
+                return run_matrix_command(out_dir, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
+        except RunDirError as err:
+            return _fail([str(err)])
     overrides = list(args.overrides)
     if args.seed is not None:
         if args.seed < 0:
@@ -140,19 +166,27 @@ def run_scenario(args: argparse.Namespace) -> int:
     except ProfileError as err:
         return _fail(err.problems)
 
+    from companion.run_dirs import RunDirError, claim_run_dir
     from companion.study import report
     from companion.study.runner import run_study
 
+    done = [m for m in STUDY_MARKERS if args.out is not None and (Path(args.out) / m).exists()]
+    if done:  # refused before minutes of computing; claimed (and checked again) below
+        return _fail([f"--out: '{args.out}' holds a finished run ({done[0]}); choose another folder"])
     try:
         results = [run_study(profile, name, progress=_progress(name, args.quiet)) for name in controllers]
     except ValueError as err:  # rates that do not divide, unreachable targets
         return _fail([str(err)])
-    out_dir: Path = args.out or Path("runs") / profile.scenario.name
-    paths = report.write_results(results, out_dir, compare=bool(args.compare))
-    if not args.no_plots:
-        from companion.study.plots import write_figures
+    try:
+        # a new runs/SCENARIO/<UTC time>/ folder, or --out locked for this study
+        with claim_run_dir(args.out, Path("runs") / profile.scenario.name, STUDY_MARKERS) as out_dir:
+            paths = report.write_results(results, out_dir, compare=bool(args.compare))
+            if not args.no_plots:
+                from companion.study.plots import write_figures
 
-        paths += write_figures(results, out_dir)
+                paths += write_figures(results, out_dir)
+    except RunDirError as err:
+        return _fail([str(err)])
     print(f"scenario {profile.scenario.name} (seed {profile.scenario.seed})")
     print(report.comparison_table(results))
     print(f"wrote {len(paths)} files to {out_dir}/")
@@ -188,22 +222,50 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "check":
         return run_check(args.check_profile)
     if args.command == "plot":
-        from companion.log_tools import plot_log
+        from companion.log_tools import LogFileError, plot_log
 
-        paths = plot_log(args.log, args.plot_out or args.log.parent / "figures")
-        print(f"wrote {len(paths)} figures to {(args.plot_out or args.log.parent / 'figures')}/")
+        out = args.plot_out or args.log.parent / "figures"
+        try:
+            paths = plot_log(args.log, out, mission=args.plot_mission)
+        except LogFileError as err:
+            return _fail([str(err)])
+        print(f"wrote {len(paths)} figures to {out}/")
         return 0
     if args.command == "log":
-        from companion.log_tools import export_csv
+        if args.log_command != "export":
+            return _fail(["log: give a tool: companion log export LOG --csv"])
+        from companion.log_tools import LogFileError, export_csv
 
         out = args.export_out or args.log.parent / "csv"
-        paths = export_csv(args.log, out)
+        try:
+            paths = export_csv(args.log, out)
+        except LogFileError as err:
+            return _fail([str(err)])
         print(f"wrote {len(paths)} CSV files to {out}/")
         return 0
+    if args.command == "install-service":
+        from companion.install_service import main as install_main
+
+        return install_main(args.root, args.service_profile, args.exec_path, args.group, args.force)
     if args.sim:
         return run_flight(args, args.profile, sim=True)
-    parser.print_help()
-    return EXIT_USAGE
+    print(WHAT_TO_TRY, end="")
+    return 0
+
+
+WHAT_TO_TRY = """\
+companion: onboard software of a force-controlled aerial manipulator. Try:
+
+  companion --sim --speed inf             fly the paper mission on the simulated vehicle, fast
+  companion --sim                         the same in real time, with a live status line
+  companion scenario paper-arm            the paper's Section 5.2.2 study (tables, figures)
+  companion plot runs/app/latest/flight.mcap
+                                          figures of the last flight
+  companion check --profile FILE          preflight report of a profile's devices
+  companion install-service               the systemd service files (on the Pi, as root)
+
+  companion --help, companion COMMAND --help   every option
+"""
 
 
 def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[object, object] | int:
@@ -249,21 +311,21 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
             f"platform.output_mode is '{profile.platform.output_mode}': "
             "use --profile config/app/sim-wire.yaml (attitude mode at 250 Hz, the pose streamed at 250 Hz)"
         ])
-    out = getattr(args, "out", None)
-    if out is not None and Path(out).exists() and not Path(out).is_dir():
-        return _fail([f"--out: '{out}' exists and is not a folder"])
-    options = AppOptions(
-        wire=bool(getattr(args, "wire", False)),
-        speed=speed,
-        out_dir=getattr(args, "out", None),
-        status=not getattr(args, "quiet", False),
-        notifier=Notifier.from_environment(),
-    )
     from companion.app import LogDirError
+    from companion.run_dirs import RunDirError, claim_run_dir
 
     try:
-        summary = run_app(profile, mission, options)  # type: ignore[arg-type]
-    except LogDirError as err:
+        # a new runs/app/<UTC time>/ folder (app.log_dir), or --out locked for this flight
+        with claim_run_dir(getattr(args, "out", None), Path(profile.app.log_dir), FLIGHT_MARKERS) as out_dir:
+            options = AppOptions(
+                wire=bool(getattr(args, "wire", False)),
+                speed=speed,
+                out_dir=out_dir,
+                status=not getattr(args, "quiet", False),
+                notifier=Notifier.from_environment(),
+            )
+            summary = run_app(profile, mission, options)  # type: ignore[arg-type]
+    except (LogDirError, RunDirError) as err:
         return _fail([str(err)])
     keys = (
         "mission",

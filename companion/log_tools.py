@@ -16,7 +16,7 @@ import numpy as np
 
 from companion.recorder import EVENTS_TOPIC, read_log
 
-__all__ = ["export_csv", "plot_log", "topic_file_stem"]
+__all__ = ["LogFileError", "export_csv", "field_unit", "plot_log", "topic_file_stem"]
 
 MAX_FIELDS_PER_FIGURE = 6
 """Subplots (field groups) per figure; a topic with more groups gets several figures."""
@@ -48,11 +48,12 @@ def export_csv(log_path: Path | str, out_dir: Path | str) -> list[Path]:
 
     Floats are written with full precision (``repr``), NaN as an empty cell, bools as
     ``true``/``false``. Returns the written paths, in topic order of the log.
+    :raises LogFileError: the log is missing or unreadable, or ``out_dir`` cannot be a folder.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    log = _read(Path(log_path))
+    out = _out_folder(out_dir)
     written: list[Path] = []
-    for topic, columns in read_log(log_path).items():
+    for topic, columns in log.items():
         path = out / f"{topic_file_stem(topic)}.csv"
         names = list(columns)
         rows = len(next(iter(columns.values()))) if columns else 0
@@ -87,29 +88,95 @@ def _numeric(columns: dict[str, np.ndarray]) -> list[str]:
     ]
 
 
-def _figure(
-    title: str,
-    panels: list[list[tuple[str, np.ndarray, np.ndarray]]],
-    events: list[tuple[float, str]],
-    path: Path,
-) -> Path:
-    import matplotlib
+class LogFileError(Exception):
+    """A log or output folder that cannot be used: one line naming the path (CLI: exit 2)."""
 
-    matplotlib.use("Agg")
+
+# units of the app's fields (companion/app.py channels); other fields by their name's suffix
+_UNITS = {
+    "x": "m", "y": "m", "z": "m", "tool_x": "m", "tool_z": "m",
+    "roll": "rad", "pitch": "rad", "yaw": "rad", "q1": "rad", "q2": "rad", "q3": "rad",
+    "tau1": "N m", "tau2": "N m", "tau3": "N m",
+    "torque_x": "N m", "torque_y": "N m", "torque_z": "N m",
+    "lateness": "µs", "exec": "µs", "overruns": "count",
+}
+_SUFFIX_UNITS = (("_us", "µs"), ("_ms", "ms"), ("_nm", "N m"), ("_n", "N"), ("_m", "m"),
+                 ("_rad", "rad"), ("_s", "s"), ("_hz", "Hz"), ("_c", "°C"))
+_NAMES = {
+    "x": "position x", "y": "position y", "z": "position z (down)", "tool_x": "tool x",
+    "tool_z": "tool z", "roll": "roll", "pitch": "pitch", "yaw": "yaw",
+    "q1": "joint 1", "q2": "joint 2", "q3": "joint 3", "tau1": "joint 1 torque",
+    "tau2": "joint 2 torque", "tau3": "joint 3 torque", "thrust": "thrust", "force": "force",
+}
+
+
+def field_unit(name: str) -> str:
+    """Unit of a field from its base name (``x_sp`` -> ``m``, ``force_n`` -> ``N``); "" if unknown."""
+    base = _group_key(name)
+    if base in _UNITS:
+        return _UNITS[base]
+    for suffix, unit in _SUFFIX_UNITS:
+        if base.endswith(suffix) or name.endswith(suffix):
+            return unit
+    return ""
+
+
+def _ylabel(group: list[str]) -> str:
+    base = _group_key(group[0])
+    stem = re.sub(r"_(n|m|rad|us|nm|s)$", "", base)
+    unit = field_unit(group[0])
+    label = _NAMES.get(stem, stem.replace("_", " "))
+    return f"{label} [{unit}]" if unit else label
+
+
+_Event = tuple[float, str, str]  # t_s, kind, text
+
+
+def _phase_label(text: str) -> str:
+    """``"3: contact started"`` -> ``"contact"``."""
+    m = re.match(r"\s*\d+:\s*(\S+)\s+started", text)
+    return m.group(1) if m else ""
+
+
+def _mark_events(ax: object, events: list[_Event], labels: bool) -> None:
+    """Phase starts as grey lines named at the top (``labels``); faults and aborts in red."""
+    from matplotlib.axes import Axes
+
+    assert isinstance(ax, Axes)
+    for t_ev, kind, text in events:
+        if kind == "phase":
+            name = _phase_label(text)
+            if not name:
+                continue
+            ax.axvline(t_ev, color="0.55", lw=0.7, ls=":", zorder=0)
+            if labels:
+                ax.text(t_ev, 1.0, f" {name}", transform=ax.get_xaxis_transform(), rotation=90,
+                        va="top", ha="left", fontsize=7, color="0.35")
+        elif kind in ("abort", "fault_injected", "stop"):
+            ax.axvline(t_ev, color="tab:red", lw=0.9, ls="-.", zorder=0)
+            if labels:
+                ax.text(t_ev, 0.02, f" {kind}", transform=ax.get_xaxis_transform(), rotation=90,
+                        va="bottom", ha="left", fontsize=7, color="tab:red")
+
+
+def _plot_lines(ax: object, lines: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
+    """Setpoints first, black dashed; measurements over them, solid, in colour."""
+    from matplotlib.axes import Axes
+
+    assert isinstance(ax, Axes)
+    refs = [ln for ln in lines if _group_key(ln[0].split(":")[-1]) != ln[0].split(":")[-1]]
+    meas = [ln for ln in lines if ln not in refs]
+    for label, t, y in refs:
+        ax.plot(t, y.astype(float), label=f"{label} (setpoint)", lw=1.2, ls="--", color="k", zorder=2)
+    for label, t, y in meas:
+        ax.plot(t, y.astype(float), label=label, lw=1.0, zorder=3)
+
+
+def _save(fig: object, path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    height_in = 2.0 + 1.8 * len(panels)
-    fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False, figsize=(10, height_in))
-    for ax, lines in zip(axes[:, 0], panels, strict=True):
-        for label, t, y in lines:
-            field = label.split(":")[-1]
-            ref = _group_key(field) != field
-            ax.plot(t, y.astype(float), label=label, lw=1.0, ls="--" if ref else "-")
-        for t_ev, _kind in events:
-            ax.axvline(t_ev, color="0.6", lw=0.6, ls=":")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize="small")
-    axes[-1, 0].set_xlabel("t [s]")
+    assert isinstance(fig, Figure)
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -117,45 +184,185 @@ def _figure(
     return path
 
 
-def plot_log(log_path: Path | str, out_dir: Path | str) -> list[Path]:
+def _subplots(n: int) -> tuple[object, np.ndarray]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(n, 1, sharex=True, squeeze=False, figsize=(10, 2.0 + 1.9 * n))
+    return fig, axes[:, 0]
+
+
+def _figure(
+    title: str,
+    panels: list[list[tuple[str, np.ndarray, np.ndarray]]],
+    events: list[_Event],
+    path: Path,
+) -> Path:
+    fig, axes = _subplots(len(panels))
+    for i, (ax, lines) in enumerate(zip(axes, panels, strict=True)):
+        _plot_lines(ax, lines)
+        _mark_events(ax, events, labels=i == 0)
+        ax.set_ylabel(_ylabel([ln[0].split(":")[-1] for ln in lines]))
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("mission time t [s]")
+    return _save(fig, path, title)
+
+
+def _timing_figure(columns: dict[str, np.ndarray], events: list[_Event], path: Path) -> Path:
+    """One panel per loop: lateness and execution time [µs], overruns in the legend."""
+    t = columns[_TIME_FIELD].astype(float)
+    loops = columns["loop"]
+    names = list(dict.fromkeys(str(n) for n in loops))
+    fig, axes = _subplots(len(names))
+    for i, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        sel = loops == name
+        for field, label in (("lateness_us", "start lateness"), ("exec_us", "execution time")):
+            if field in columns:
+                ax.plot(t[sel], columns[field][sel].astype(float), label=label, lw=0.9)
+        if "overruns" in columns and sel.any():
+            ax.plot([], [], " ", label=f"overruns: {int(np.nanmax(columns['overruns'][sel].astype(float)))}")
+        _mark_events(ax, events, labels=i == 0)
+        ax.set_ylabel(f"{name} loop [µs]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("mission time t [s]")
+    return _save(fig, path, "control-loop timing: lateness of each start and execution time per loop")
+
+
+def _force_figure(
+    log: dict[str, dict[str, np.ndarray]], events: list[_Event], limits: dict[str, float], path: Path
+) -> Path:
+    """The contact force: measured, true (simulation), the setpoint (dashed) and the limits."""
+    fig, axes = _subplots(1)
+    ax = axes[0]
+    arm = log["/arm"]
+    t = arm[_TIME_FIELD].astype(float)
+    ax.plot(t, arm["force_sp_n"].astype(float), ls="--", color="k", lw=1.2, label="setpoint", zorder=2)
+    ax.plot(t, arm["force_n"].astype(float), lw=1.0, color="tab:blue", label="measured (sensor)", zorder=3)
+    truth = log.get("/sim/truth", {})
+    if "force_n" in truth:
+        ax.plot(truth[_TIME_FIELD].astype(float), truth["force_n"].astype(float), lw=0.8,
+                color="tab:orange", alpha=0.8, label="true (simulation)", zorder=3)
+    for i, (name, value) in enumerate(sorted(limits.items())):
+        ax.axhline(value, color="tab:red", ls=(0, (4, 2 + 2 * i)), lw=1.0, label=f"{name} = {value:g} N")
+    _mark_events(ax, events, labels=True)
+    ax.set_ylabel("force on the wall [N]")
+    ax.set_xlabel("mission time t [s]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize="small")
+    note = "" if limits else " (limits unknown: no summary.json with the mission beside the log)"
+    return _save(fig, path, f"contact force{note}")
+
+
+def _mission_limits(log_path: Path, mission: str | None) -> dict[str, float]:
+    """``max_force_n`` of the contact phases of the flight's mission (``summary.json`` beside
+    the log names it) and the supervisor's ``safety.max_force_n`` if the profile is known."""
+    import json
+
+    name = mission
+    if name is None:
+        try:
+            name = json.loads((log_path.parent / "summary.json").read_text()).get("mission")
+        except (OSError, ValueError, AttributeError):
+            return {}
+    if not isinstance(name, str):
+        return {}
+    from companion.mission import load_mission
+    from companion.profile import ProfileError
+
+    try:
+        m = load_mission(name)
+    except ProfileError:
+        return {}
+    peaks = [float(p.max_force_n) for p in m.phases if hasattr(p, "max_force_n")]
+    return {"mission max_force_n": max(peaks)} if peaks else {}
+
+
+def _read(log_path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """:func:`read_log`, every failure one :class:`LogFileError` naming the path."""
+    if not log_path.exists():
+        raise LogFileError(f"{log_path}: no such file")
+    if not log_path.is_file():
+        raise LogFileError(f"{log_path}: not a regular file")
+    try:
+        log = read_log(log_path)
+    except OSError as err:
+        raise LogFileError(f"{log_path}: cannot read: {err.strerror or err}") from err
+    except Exception as err:  # any decoder error of a damaged or foreign file: one line
+        text = str(err).splitlines()[0][:200] if str(err) else type(err).__name__
+        raise LogFileError(f"{log_path}: not a readable flight log (MCAP): {text}") from err
+    if not any(len(next(iter(c.values()), ())) for c in log.values()):
+        raise LogFileError(f"{log_path}: no records (not an MCAP flight log, or empty)")
+    return log
+
+
+def _out_folder(out_dir: Path | str) -> Path:
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as err:
+        raise LogFileError(f"--out: '{out}' is, or is inside, a file, not a folder") from err
+    except OSError as err:
+        raise LogFileError(f"--out: cannot create '{out}': {err.strerror or err}") from err
+    return out
+
+
+def plot_log(log_path: Path | str, out_dir: Path | str, mission: str | None = None) -> list[Path]:
     """Write PNG figures of a log into ``out_dir`` (created); returns their paths.
 
     One figure per topic with numeric fields, one subplot per field group (a field and its
     reference share a subplot: ``x`` with ``x_sp``/``x_ref``/``x_des``/``x_cmd``, the reference
-    dashed), at most :data:`MAX_FIELDS_PER_FIGURE` subplots per figure (more give
-    ``<topic>_2.png``, ...). If topics with ``force`` in their name exist, a combined
-    ``force.png`` (``force_combined.png`` if a topic is itself named ``/force``) overlays them
-    (measured vs desired force). Events are vertical dotted lines.
-    The x axis is ``t_s`` [s] as recorded.
+    black dashed under the solid measurement), y axes labelled with the unit of the field,
+    at most :data:`MAX_FIELDS_PER_FIGURE` subplots per figure (more give ``<topic>_2.png``,
+    ...). A flight log of the app also gives ``timing.png`` (one panel per loop) and
+    ``force.png`` (measured, true and setpoint force with the mission's ``max_force_n``, from
+    the mission named in ``summary.json`` beside the log, or ``mission``); another log with
+    topics named ``force`` gets a combined ``force.png`` (``force_combined.png`` if a topic
+    is itself named ``/force``). Phase starts are dotted lines named at the top; aborts and
+    injected faults red. The x axis is the mission time ``t_s`` [s] as recorded.
+    :raises LogFileError: the log is missing or unreadable, or ``out_dir`` cannot be a folder.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    log = read_log(log_path)
-    events: list[tuple[float, str]] = []
+    log_path = Path(log_path)
+    log = _read(log_path)
+    out = _out_folder(out_dir)
+    events: list[_Event] = []
     if EVENTS_TOPIC in log and _TIME_FIELD in log[EVENTS_TOPIC]:
         ev = log[EVENTS_TOPIC]
-        kinds = ev.get("kind", np.full(len(ev[_TIME_FIELD]), ""))
-        events = [(float(t), str(k)) for t, k in zip(ev[_TIME_FIELD], kinds, strict=True)]
+        n = len(ev[_TIME_FIELD])
+        kinds = ev.get("kind", np.full(n, ""))
+        texts = ev.get("text", np.full(n, ""))
+        events = [(float(t), str(k), str(x)) for t, k, x in zip(ev[_TIME_FIELD], kinds, texts, strict=True)]
     written: list[Path] = []
     force_panels: dict[str, list[tuple[str, np.ndarray, np.ndarray]]] = {}
+    app_log = "/arm" in log and {"force_n", "force_sp_n"} <= set(log["/arm"])
     for topic, columns in log.items():
         if topic == EVENTS_TOPIC or _TIME_FIELD not in columns:
+            continue
+        stem = topic_file_stem(topic)
+        if "loop" in columns and columns["loop"].dtype.kind == "U":
+            written.append(_timing_figure(columns, events, out / f"{stem}.png"))
             continue
         t = columns[_TIME_FIELD].astype(float)
         groups = _groups(_numeric(columns))
         if not groups:
             continue
         panels = [[(n, t, columns[n]) for n in g] for g in groups]
-        stem = topic_file_stem(topic)
         for k in range(0, len(panels), MAX_FIELDS_PER_FIGURE):
             part = k // MAX_FIELDS_PER_FIGURE
             name = stem if part == 0 else f"{stem}_{part + 1}"
-            written.append(_figure(topic, panels[k : k + MAX_FIELDS_PER_FIGURE], events, out / f"{name}.png"))
-        if "force" in topic.lower():
+            title = topic if len(panels) <= MAX_FIELDS_PER_FIGURE else f"{topic} ({part + 1})"
+            written.append(_figure(title, panels[k : k + MAX_FIELDS_PER_FIGURE], events, out / f"{name}.png"))
+        if not app_log and "force" in topic.lower():
             for g in groups:
                 key = _group_key(g[0])
                 force_panels.setdefault(key, []).extend((f"{topic}:{n}", t, columns[n]) for n in g)
-    if force_panels:
+    if app_log:
+        name = "force_combined" if any(p.stem == "force" for p in written) else "force"
+        written.append(_force_figure(log, events, _mission_limits(log_path, mission), out / f"{name}.png"))
+    elif force_panels:
         panels = list(force_panels.values())[:MAX_FIELDS_PER_FIGURE]
         name = "force_combined" if any(p.stem == "force" for p in written) else "force"
         written.append(_figure("force", panels, events, out / f"{name}.png"))

@@ -1,6 +1,7 @@
 """Study profiles: YAML files validated into frozen, typed settings (pydantic).
 
-A profile file may name other files under ``include:`` (paths relative to the file); they
+A profile file may name other files under ``include:`` (paths relative to the file, or
+``shipped:NAME`` for a file of the shipped configuration, see companion/shipped.py); they
 are merged first, in order, and the file's own keys override them. Every leaf has a unit
 (in its name and description) and an allowed range; anything unknown is refused.
 
@@ -22,7 +23,9 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+from companion.shipped import config_dir, resolve_include
+
+CONFIG_DIR = config_dir()  # the checkout's config/, or companion/config of an installed wheel
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 
@@ -385,7 +388,7 @@ def load_yaml_tree(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if isinstance(includes, str):
         includes = [includes]
     for inc in includes:
-        merged = _deep_merge(merged, load_yaml_tree(path.parent / str(inc), (*_seen, path)))
+        merged = _deep_merge(merged, load_yaml_tree(resolve_include(str(inc), path), (*_seen, path)))
     return _deep_merge(merged, data)
 
 

@@ -143,11 +143,12 @@ def _first_record_length(data: bytes) -> int:
     return len(data)
 
 
-def _ns(t_s: float) -> int:
-    """MCAP timestamp (uint64 ns) of a time in seconds; negative or non-finite times give 0."""
+def _ns(t_s: float, epoch_ns: int = 0) -> int:
+    """MCAP timestamp (uint64 ns): ``epoch_ns`` + ``t_s`` [s]; negative or non-finite times
+    give ``epoch_ns`` (the start of the log)."""
     if not math.isfinite(t_s) or t_s <= 0.0:
-        return 0
-    return round(t_s * 1e9)
+        return epoch_ns
+    return epoch_ns + round(t_s * 1e9)
 
 
 class _StagingStream:
@@ -234,6 +235,10 @@ class Recorder:
     :param clock: monotonic clock [s] that paces the flush interval (injectable for tests).
     :param max_buffered_records: per-channel bound of records kept while the file cannot be
         written (oldest dropped first); also bounds one drain's worth of records per channel.
+    :param epoch_ns: UTC time [ns since 1970] of ``t_s = 0``: the MCAP log and publish times
+        are ``epoch_ns + t_s``, so viewers (Foxglove, PlotJuggler) show the date of the flight;
+        the records keep the simulated/mission time ``t_s`` as a field. Default: the wall
+        clock when the recorder is created (the flight's clocks start at 0 there).
     :raises OSError: if the file cannot be created (a setup fault, reported to the caller).
     """
 
@@ -243,12 +248,14 @@ class Recorder:
         flush_interval_s: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         max_buffered_records: int = 60_000,
+        epoch_ns: int | None = None,
     ) -> None:
         if flush_interval_s <= 0.0:
             raise ValueError(f"flush_interval_s must be > 0, got {flush_interval_s}")
         if max_buffered_records < 1:
             raise ValueError(f"max_buffered_records must be >= 1, got {max_buffered_records}")
         self.path = Path(path)
+        self.epoch_ns = time.time_ns() if epoch_ns is None else int(epoch_ns)
         self.flush_interval_s = flush_interval_s
         self._clock = clock
         self._max_buffered = max_buffered_records
@@ -392,7 +399,7 @@ class Recorder:
                 for key, value in item[2].items():
                     record.setdefault(key, value)
             try:
-                ns = _ns(float(t_s))
+                ns = _ns(float(t_s), self.epoch_ns)
             except (TypeError, ValueError):
                 self._records_dropped += 1
                 continue

@@ -93,7 +93,7 @@ def test_an_impossible_mission_order_is_refused(tmp_path: Path, capsys: pytest.C
     [
         (["--wire"], "platform.output_mode"),  # MAVLink takes attitude + thrust only
         (["--speed", "inf", "--out", "FILE"], "is not a folder"),
-        (["--speed", "inf", "--out", "/proc/no-such-dir/run"], "cannot write the flight log"),
+        (["--speed", "inf", "--out", "/proc/no-such-dir/run"], "cannot create the run folder"),
     ],
 )
 def test_a_flight_that_cannot_run_is_refused_before_anything_opens(

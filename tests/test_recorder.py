@@ -82,6 +82,7 @@ def test_round_trip_values_types_and_events(tmp_path: Path) -> None:
 
 def test_file_is_indexed_mcap_with_json_schema_channels(tmp_path: Path) -> None:
     path = tmp_path / "flight.mcap"
+    before_ns = time.time_ns()
     with Recorder(path) as rec:
         pos = rec.channel("/platform/position", ["x", "y", "z"])
         flag = rec.channel("/flags", {"ok": bool, "name": str, "n": int})
@@ -111,7 +112,20 @@ def test_file_is_indexed_mcap_with_json_schema_channels(tmp_path: Path) -> None:
     first = next(d for t, _, d in msgs if t == "/platform/position")
     assert first == {"t_s": 1.0, "x": 0, "y": 0.0, "z": -1.0}
     m = next(m for t, m, _ in msgs if t == "/platform/position")
-    assert m.log_time == m.publish_time == 1_000_000_000
+    # log times in real UTC (the date of the flight in a viewer); the mission time in t_s
+    assert m.log_time == m.publish_time
+    assert before_ns + 1_000_000_000 <= m.log_time <= time.time_ns() + 1_000_000_000
+
+
+def test_log_times_are_epoch_plus_mission_time(tmp_path: Path) -> None:
+    path = tmp_path / "flight.mcap"
+    epoch = 1_765_000_000_000_000_000  # 2025-12-06 in ns since 1970
+    with Recorder(path, epoch_ns=epoch) as rec:
+        rec.channel("/x", ["v"]).append(2.5, 1.0)
+    with open(path, "rb") as f:
+        m = next(m for _, c, m in make_reader(f).iter_messages() if c.topic == "/x")
+    assert m.log_time == m.publish_time == epoch + 2_500_000_000
+    assert json.loads(m.data)["t_s"] == 2.5
 
 
 def test_commit_makes_data_readable_before_close(tmp_path: Path) -> None:

@@ -1,9 +1,9 @@
 # The app on the aircraft: Pixhawk over mavlink-router, servos and force sensor on can0.
-# Copy to /etc/companion/profile.yaml and adjust the CAN ids and servo directions.
-include: [/opt/companion/config/vehicle.yaml, /opt/companion/config/gains.yaml, /opt/companion/config/plant.yaml,
-          /opt/companion/config/realistic.yaml]
+# `companion install-service` copies it to /etc/companion/profile.yaml: adjust the CAN ids
+# and servo directions there. `shipped:NAME` is a file of the installed package's config/.
+include: [shipped:vehicle.yaml, shipped:gains.yaml, shipped:plant.yaml, shipped:realistic.yaml]
 app:
-  mission: /etc/companion/mission.yaml
+  mission: paper      # a shipped mission by name, or the path of your own, e.g. /etc/companion/mission.yaml
   controller: rbfnn
   log_dir: /var/log/companion
   on_stop: land
@@ -17,7 +17,7 @@ devices:
       - {can_id: 11, model: AK80-9, direction: 1}
       - {can_id: 12, model: AK80-9, direction: 1}
       - {can_id: 13, model: AK80-9, direction: 1}
-  force_sensor: {backend: can, interface: socketcan, channel: can0, dbc: /opt/companion/config/can/robotous_rft.dbc}
+  force_sensor: {backend: can, interface: socketcan, channel: can0}  # the shipped DBC
 platform:
   output_mode: attitude       # PX4 >= 1.14 and ArduPilot take attitude + thrust, not torques
   rate_hz: 250.0

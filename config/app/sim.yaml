@@ -1,5 +1,5 @@
 # The app on the desk: every device simulated in-process (`companion --sim`).
-include: [../vehicle.yaml, ../gains.yaml, ../plant.yaml, ../realistic.yaml]
+include: [shipped:vehicle.yaml, shipped:gains.yaml, shipped:plant.yaml, shipped:realistic.yaml]
 app:
   mission: paper
   controller: rbfnn
