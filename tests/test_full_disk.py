@@ -175,16 +175,17 @@ APP_SCRIPT = textwrap.dedent("""
     from companion.mission import load_mission
     disk, out = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
     summary_path = disk / "run" / "summary.json"
-    real_write_text = pathlib.Path.write_text
+    import companion.app as app_module
+    real_write = app_module.write_json_atomic
 
-    def write_text(self, data, *a, **k):
+    def write_json_atomic(path, data):
         # summary.json is the one file the app writes besides the log: keep a copy outside
         # the full disk so the flight can be judged (app.py itself then tries the full disk)
-        if self == summary_path:
-            real_write_text(out / "summary.json", data)
-        return real_write_text(self, data, *a, **k)
+        if path == summary_path:
+            real_write(out / "summary.json", data)
+        return real_write(path, data)
 
-    pathlib.Path.write_text = write_text
+    app_module.write_json_atomic = write_json_atomic
     profile = load_app_profile(None)
     mission = load_mission(sys.argv[3])
     try:
