@@ -354,6 +354,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
 def run_check(profile_path: Path) -> int:
     """Preflight report: profile valid, autopilot link and mode, servos, force sensor."""
     import asyncio
+    import contextlib
 
     from companion.app_profile import load_app_profile
     from companion.devices import build_devices
@@ -381,21 +382,29 @@ def run_check(profile_path: Path) -> int:
 
         stepper = asyncio.create_task(step_world()) if step is not None else None
         try:
-            for dev in (devices.autopilot, devices.joints, devices.force_sensor):
-                await dev.open()
+            failed: dict[str, str] = {}  # a device that cannot be opened is a failed row
+            for label, dev in (("autopilot link", devices.autopilot), ("servos", devices.joints),
+                               ("force sensor", devices.force_sensor)):
+                try:
+                    await dev.open()
+                except Exception as err:  # any driver error (no can0, port taken): reported
+                    failed[label] = f"cannot open: {err}"
             await asyncio.sleep(3.0)
             st = devices.autopilot.status()
-            rows.append(
-                (
-                    "autopilot link",
-                    st.link_ok and devices.autopilot.latest_state() is not None,
-                    f"mode {st.mode.value}, armed {st.armed}, {devices.description['autopilot']}",
+            if "autopilot link" in failed:
+                rows.append(("autopilot link", False, failed["autopilot link"]))
+            else:
+                rows.append(
+                    (
+                        "autopilot link",
+                        st.link_ok and devices.autopilot.latest_state() is not None,
+                        f"mode {st.mode.value}, armed {st.armed}, {devices.description['autopilot']}",
+                    )
                 )
-            )
             js = devices.joints.latest()
             ok = js is not None and not any(js.error_code)
             limits = profile.vehicle.arm.torque_limit_nm
-            detail = (
+            detail = failed.get("servos") or (
                 "no reply"
                 if js is None
                 else (
@@ -403,24 +412,28 @@ def run_check(profile_path: Path) -> int:
                     f"errors {js.error_code}, torque limits {limits} N m"
                 )
             )
-            rows.append(("servos", ok, detail))
-            try:
-                await devices.force_sensor.tare()
-                fs = devices.force_sensor.latest()
-                rows.append(
-                    (
-                        "force sensor",
-                        fs is not None,
-                        f"streaming, tared, reads {fs.force_n if fs else None} N",
+            rows.append(("servos", ok and "servos" not in failed, detail))
+            if "force sensor" in failed:
+                rows.append(("force sensor", False, failed["force sensor"]))
+            else:
+                try:
+                    await devices.force_sensor.tare()
+                    fs = devices.force_sensor.latest()
+                    rows.append(
+                        (
+                            "force sensor",
+                            fs is not None,
+                            f"streaming, tared, reads {fs.force_n if fs else None} N",
+                        )
                     )
-                )
-            except Exception as err:  # any driver error is a failed check, reported
-                rows.append(("force sensor", False, f"tare failed: {err}"))
+                except Exception as err:  # any driver error is a failed check, reported
+                    rows.append(("force sensor", False, f"tare failed: {err}"))
         finally:
             if stepper is not None:
                 stepper.cancel()
             for dev in (devices.joints, devices.force_sensor, devices.autopilot):
-                await dev.close()
+                with contextlib.suppress(Exception):  # one that never opened
+                    await dev.close()
             for stop in devices.stop:
                 await stop()
         return rows
