@@ -1,6 +1,7 @@
 """The app started as systemd starts it: READY once the loops run, WATCHDOG at half the
 watchdog period, and SIGTERM in the middle of a contact: force ramped down, log complete,
-exit 0. Runs in real time (about 25 s)."""
+exit 0. Runs in real time (about 25 s). The SIGTERM is sent when the log shows the hold, not
+after a wall-clock wait: on a loaded machine the simulated time runs slower than the wall's."""
 
 from __future__ import annotations
 
@@ -19,6 +20,16 @@ from companion.recorder import read_log
 
 DATA = Path(__file__).parent / "data"
 WATCHDOG_USEC = 400_000  # the app must kick every 0.2 s
+
+
+def _holding(log_path: Path, force_n: float = 2.9, for_s: float = 0.5) -> bool:
+    """The flight log (read up to its unflushed tail) shows the 3 N hold for ``for_s`` of
+    mission time: the stop then comes in the middle of the contact, however slow the machine."""
+    arm = read_log(log_path).get("/arm", {})
+    if "force_sp_n" not in arm:
+        return False
+    t = arm["t_s"][arm["force_sp_n"] > force_n]
+    return bool(t.size) and float(t[-1] - t[0]) >= for_s
 
 
 def test_notify_watchdog_and_sigterm_mid_contact(tmp_path: Path) -> None:
@@ -46,21 +57,20 @@ def test_notify_watchdog_and_sigterm_mid_contact(tmp_path: Path) -> None:
 
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
-    contact_seen = None
+    pressing = False
     try:
         os.set_blocking(proc.stdout.fileno(), False)  # type: ignore[union-attr]
-        deadline = time.monotonic() + 90.0
+        deadline = time.monotonic() + 180.0  # a bound only: the condition below is the log's
         while time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
+            time.sleep(0.3)
             chunk = proc.stdout.read()  # type: ignore[union-attr]
             if chunk:
                 lines.extend(chunk.decode(errors="replace").splitlines())
-                if contact_seen is None and any("contact started" in line for line in lines):
-                    contact_seen = time.monotonic()
-            if contact_seen is not None and time.monotonic() - contact_seen > 3.0:
+            if any("contact started" in line for line in lines) and _holding(out / "flight.mcap"):
+                pressing = True
                 proc.send_signal(signal.SIGTERM)
                 break
-        assert contact_seen is not None, "\n".join(lines[-30:])
+        assert pressing, "\n".join(lines[-30:])
         rc = proc.wait(timeout=60)
         time.sleep(0.3)
     finally:

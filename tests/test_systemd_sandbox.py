@@ -277,10 +277,16 @@ def sandbox(tmp_path_factory: pytest.TempPathFactory) -> Path:
         timeout=120,
     )
     if build.returncode != 0:
-        pytest.skip(
-            f"cannot build the seccomp emulation (apt-get install libseccomp-dev): {build.stderr[-300:]}"
-        )
+        pytest.skip(f"seccomp emulation of the unit's sandbox not built: {_build_problem(build.stderr)}")
     return out / "sandbox"
+
+
+def _build_problem(stderr: str) -> str:
+    """One line for a failed build: what is missing, not the compiler's output."""
+    if "seccomp.h" in stderr or "lseccomp" in stderr:
+        return "libseccomp-dev not installed (apt-get install libseccomp-dev)"
+    first = next((ln for ln in stderr.splitlines() if "error" in ln), "the C compiler failed")
+    return first.strip()[:120]
 
 
 @pytest.fixture(scope="module")
