@@ -143,15 +143,22 @@ def _mark_events(ax: object, events: list[_Event], labels: bool) -> None:
     from matplotlib.axes import Axes
 
     assert isinstance(ax, Axes)
-    for t_ev, kind, text in events:
+    starts = [(t, _phase_label(x)) for t, k, x in events if k == "phase" and _phase_label(x)]
+    span = (starts[-1][0] - starts[0][0]) if len(starts) > 1 else 0.0
+    merged: list[tuple[float, str]] = []  # phases closer than 2 % of the flight share a label
+    for t_ev, name in starts:
+        ax.axvline(t_ev, color="0.55", lw=0.7, ls=":", zorder=0)
+        if merged and t_ev - merged[-1][0] < 0.02 * span:
+            merged[-1] = (merged[-1][0], f"{merged[-1][1]}, {name}")
+        else:
+            merged.append((t_ev, name))
+    if labels:
+        for t_ev, name in merged:
+            ax.text(t_ev, 1.0, f" {name}", transform=ax.get_xaxis_transform(), rotation=90,
+                    va="top", ha="left", fontsize=7, color="0.35")
+    for t_ev, kind, _text in events:
         if kind == "phase":
-            name = _phase_label(text)
-            if not name:
-                continue
-            ax.axvline(t_ev, color="0.55", lw=0.7, ls=":", zorder=0)
-            if labels:
-                ax.text(t_ev, 1.0, f" {name}", transform=ax.get_xaxis_transform(), rotation=90,
-                        va="top", ha="left", fontsize=7, color="0.35")
+            continue
         elif kind in ("abort", "fault_injected", "stop"):
             ax.axvline(t_ev, color="tab:red", lw=0.9, ls="-.", zorder=0)
             if labels:
@@ -160,16 +167,17 @@ def _mark_events(ax: object, events: list[_Event], labels: bool) -> None:
 
 
 def _plot_lines(ax: object, lines: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
-    """Setpoints first, black dashed; measurements over them, solid, in colour."""
+    """Measurements wide and in colour; setpoints over them, thin, black dashed: where they
+    agree the colour shows around and between the dashes, so neither hides the other."""
     from matplotlib.axes import Axes
 
     assert isinstance(ax, Axes)
     refs = [ln for ln in lines if _group_key(ln[0].split(":")[-1]) != ln[0].split(":")[-1]]
     meas = [ln for ln in lines if ln not in refs]
-    for label, t, y in refs:
-        ax.plot(t, y.astype(float), label=f"{label} (setpoint)", lw=1.2, ls="--", color="k", zorder=2)
     for label, t, y in meas:
-        ax.plot(t, y.astype(float), label=label, lw=1.0, zorder=3)
+        ax.plot(t, y.astype(float), label=label, lw=1.8, alpha=0.85, zorder=2)
+    for label, t, y in refs:
+        ax.plot(t, y.astype(float), label=f"{label} (setpoint)", lw=0.9, ls=(0, (4, 3)), color="k", zorder=3)
 
 
 def _save(fig: object, path: Path, title: str) -> Path:
@@ -240,8 +248,8 @@ def _force_figure(
     ax = axes[0]
     arm = log["/arm"]
     t = arm[_TIME_FIELD].astype(float)
-    ax.plot(t, arm["force_sp_n"].astype(float), ls="--", color="k", lw=1.2, label="setpoint", zorder=2)
-    ax.plot(t, arm["force_n"].astype(float), lw=1.0, color="tab:blue", label="measured (sensor)", zorder=3)
+    ax.plot(t, arm["force_n"].astype(float), lw=1.8, color="tab:blue", label="measured (sensor)", zorder=2)
+    ax.plot(t, arm["force_sp_n"].astype(float), ls=(0, (4, 3)), color="k", lw=0.9, label="setpoint", zorder=4)
     truth = log.get("/sim/truth", {})
     if "force_n" in truth:
         ax.plot(truth[_TIME_FIELD].astype(float), truth["force_n"].astype(float), lw=0.8,

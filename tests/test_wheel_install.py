@@ -23,7 +23,10 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+# the build and the install of the dependencies take minutes on a loaded machine
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
+_NOT_SOURCES = (".git", ".venv", "build", "dist", "*.egg-info", "runs", "__pycache__", ".mypy_cache",
+                ".ruff_cache", ".pytest_cache", ".hypothesis")
 
 REPO = Path(__file__).resolve().parents[1]
 _UNIT_TREES = [Path("/usr/lib/systemd/system"), Path("/lib/systemd/system")]
@@ -42,16 +45,22 @@ def root() -> Iterator[Path]:
     top = Path(tempfile.mkdtemp(prefix="companion-wheel-"))
     top.chmod(0o755)  # the service user (nobody) must reach the venv, as on the Pi
     try:
+        # build from a clean copy of the work tree: a stale build/ of the checkout would
+        # put modules into the wheel that the tree no longer has
+        src = top / "src"
+        shutil.copytree(REPO, src, ignore=shutil.ignore_patterns(*_NOT_SOURCES))
         dist = top / "dist"
-        res = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(REPO)], top)
+        res = _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(src)], top)
         assert res.returncode == 0, res.stderr[-3000:]
         wheels = list(dist.glob("aerial_companion-*.whl"))
         assert len(wheels) == 1, list(dist.iterdir())
         r = top / "root"
         venv = r / "opt/companion/.venv"
-        res = _run([sys.executable, "-m", "venv", str(venv)], top)
+        res = _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], top)
         assert res.returncode == 0, res.stderr
-        res = _run([str(venv / "bin/python"), "-m", "pip", "install", "-q", str(wheels[0])], top)
+        # this pip installs into the fresh venv (pip --python): no copy of pip needed there
+        res = _run([sys.executable, "-m", "pip", "--python", str(venv / "bin/python"), "install", "-q",
+                    str(wheels[0])], top)
         assert res.returncode == 0, res.stderr[-3000:]
         (top / "work").mkdir()
         yield r
