@@ -58,7 +58,9 @@ RULES: dict[str, tuple[Path, tuple[str, ...], tuple[str, ...]]] = {
     ),
     "flightlog": (
         ROOT / "companion" / "flightlog",
-        ("companion.flightlog", "mcap", "numpy", "matplotlib", "zstandard", "lz4"),
+        # `companion plot` reads the mission's phases and limits to mark them on the figures
+        ("companion.flightlog", "companion.profiles", "companion.mission.phases", "mcap", "numpy",
+         "matplotlib", "zstandard", "lz4"),
         ("asyncio", "socket", "subprocess"),
     ),
     "sim": (

@@ -26,7 +26,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
-import json
 import math
 import signal
 import sys
@@ -40,6 +39,7 @@ from companion.control.variants import ControllerVariant
 from companion.control.wall_estimator import PenetrationMonitor, WallPositionEstimator
 from companion.drivers.base import FlightMode
 from companion.flightlog.recorder import Recorder
+from companion.flightlog.run_dirs import write_json_atomic
 from companion.mission.contact import ContactTracker
 from companion.mission.phases import Mission
 from companion.mission.runner import MissionResult, MissionRunner
@@ -328,7 +328,7 @@ class App:
             self.recorder.close()
         summary = self._summary(time.monotonic() - started, self.clock.now() - sim_started)
         try:
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            write_json_atomic(self.out_dir / "summary.json", summary)  # temp file + rename
         except OSError as err:  # a full disk: the flight is over and safe; say so, do not crash
             print(f"companion: warning: summary.json not written: {err}", file=sys.stderr)
         return summary
