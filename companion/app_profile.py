@@ -11,6 +11,7 @@ can fly with a simulated arm, or a real arm run on the bench against a simulated
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -143,6 +144,16 @@ class GeofenceCfg(Strict):
                     f"{name}: min_m must be below max_m, got {self.min_m[axis]} >= {self.max_m[axis]}")
         return self
 
+    def contains(self, position_m: Sequence[float]) -> bool:
+        """``position_m`` [m] (world, z up) inside the box, faces included."""
+        return all(lo <= v <= hi for v, lo, hi in zip(position_m, self.min_m, self.max_m, strict=True))
+
+    def describe(self) -> str:
+        """``x -1 .. 2.5, y ... m (safety.geofence)`` for an error message."""
+        bounds = zip("xyz", self.min_m, self.max_m, strict=True)
+        axes = ", ".join(f"{n} {lo:g} .. {hi:g}" for n, lo, hi in bounds)
+        return f"{axes} m; safety.geofence"
+
 
 class SafetyCfg(Strict):
     """The safety supervisor's limits (companion.safety) and the fault reactions' timing."""
@@ -214,6 +225,13 @@ class AppProfile(Strict):
             if device is not None and not isinstance(getattr(self.devices, device), SimDevice):
                 raise ValueError(f"faults.{i} ({fault.kind}): injected into the simulation only; "
                                  f"devices.{device} must have backend: sim")
+        problem = self.vehicle.arm.joint_problem(self.app.stow_joints_rad, "app.stow_joints_rad")
+        if problem is not None:  # the stowed posture is the target of every safety retract
+            raise ValueError(problem)
+        fence = self.safety.geofence
+        if self.sim is not None and not fence.contains(self.sim.start_position_m):
+            raise ValueError(f"sim.start_position_m: {list(self.sim.start_position_m)} m is outside the "
+                             f"geofence (allowed: {fence.describe()})")
         if isinstance(self.devices.autopilot, MavlinkDevice) and self.platform.output_mode != "attitude":
             raise ValueError(
                 "platform.output_mode: MAVLink autopilots take attitude + thrust only; set 'attitude'"

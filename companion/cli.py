@@ -109,6 +109,21 @@ def _fail(lines: Sequence[str]) -> int:
     return EXIT_USAGE
 
 
+_LOG_ERRORS = (ValueError, OSError)  # LogReadError is a ValueError
+
+
+def _log_error(log: Path, err: Exception) -> str:
+    """One line for a flight log that cannot be read (``companion plot``, ``log export``)."""
+    if isinstance(err, OSError) and not isinstance(err, ValueError):
+        return f"{log}: cannot read: {err.strerror or err}"
+    return str(err)
+
+
+def _warn(lines: Sequence[str]) -> None:
+    for line in lines:
+        print(f"companion: warning: {line}", file=sys.stderr)
+
+
 def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
     names = ControllerVariant.names()
     if args.compare:
@@ -190,14 +205,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "plot":
         from companion.log_tools import plot_log
 
-        paths = plot_log(args.log, args.plot_out or args.log.parent / "figures")
+        warnings: list[str] = []
+        try:
+            paths = plot_log(args.log, args.plot_out or args.log.parent / "figures", warnings)
+        except _LOG_ERRORS as err:
+            return _fail([_log_error(args.log, err)])
+        if not paths and warnings:  # cut before its first record: nothing to show
+            return _fail(warnings)
+        _warn(warnings)
         print(f"wrote {len(paths)} figures to {(args.plot_out or args.log.parent / 'figures')}/")
         return 0
     if args.command == "log":
         from companion.log_tools import export_csv
 
         out = args.export_out or args.log.parent / "csv"
-        paths = export_csv(args.log, out)
+        warnings = []
+        try:
+            paths = export_csv(args.log, out, warnings)
+        except _LOG_ERRORS as err:
+            return _fail([_log_error(args.log, err)])
+        if not paths and warnings:
+            return _fail(warnings)
+        _warn(warnings)
         print(f"wrote {len(paths)} CSV files to {out}/")
         return 0
     if args.sim:
@@ -214,7 +243,8 @@ def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[o
     try:
         faults = validate_fault_args(list(getattr(args, "faults", []) or []))
         profile = load_app_profile(profile_path, list(getattr(args, "overrides", []) or []), faults)
-        mission = load_mission(getattr(args, "mission", None) or profile.app.mission)
+        mission = load_mission(getattr(args, "mission", None) or profile.app.mission, profile,
+                               str(profile_path or "config/app/sim.yaml"))
         check_schedule(profile.faults, [p.type for p in mission.phases], bool(getattr(args, "wire", False)))
     except ProfileError as err:
         return _fail(err.problems)
@@ -299,7 +329,7 @@ def run_check(profile_path: Path) -> int:
 
     try:
         profile = load_app_profile(profile_path)
-        load_mission(profile.app.mission)
+        load_mission(profile.app.mission, profile, str(profile_path))
     except ProfileError as err:
         return _fail(err.problems)
     print(f"profile {profile_path}: valid")

@@ -246,7 +246,7 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     params, expected = MATRIX[kind]
     entry = {"kind": kind, "after_phase": "contact", "at_s": FAULT_AT_S, **params}
     profile = load_app_profile(None, ["app.on_stop=hold", *overrides], [entry])
-    mission: Mission = load_mission(MATRIX_MISSION)
+    mission: Mission = load_mission(MATRIX_MISSION, profile)
     spec = profile.faults[0]
     deadline = detection_bound_s(kind, profile, spec) + reaction_bound_s(kind, profile)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -40,10 +40,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Annotated, Any, ClassVar, Literal, get_args
 
-import yaml
 from pydantic import Field, model_validator
 
-from companion.profile import ProfileError, Strict, Vec3, _f, validate_tree
+from companion.profile import ProfileError, Strict, Vec3, _f, parse_yaml, validate_tree
 
 PhaseName = Literal[
     "preflight", "arm", "takeoff", "goto", "approach", "contact", "release", "retract", "return", "land"
@@ -225,10 +224,7 @@ def parse_fault_arg(arg: str) -> dict[str, Any]:
             raise ProfileError([f"{where}: expected KEY=VALUE after a comma, got {pair!r}"])
         if key in entry:
             raise ProfileError([f"{where}: {key} given twice"])
-        try:
-            entry[key] = yaml.safe_load(raw)
-        except yaml.YAMLError as err:
-            raise ProfileError([f"{where}: {key}: cannot parse {raw!r}"]) from err
+        entry[key] = parse_yaml(raw, f"{where}: {key}")
     return entry
 
 

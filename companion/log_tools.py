@@ -43,16 +43,19 @@ def _cell(value: object) -> str:
     return str(value)
 
 
-def export_csv(log_path: Path | str, out_dir: Path | str) -> list[Path]:
+def export_csv(log_path: Path | str, out_dir: Path | str, warnings: list[str] | None = None) -> list[Path]:
     """Write one CSV per topic into ``out_dir`` (created): header = field names, ``t_s`` first.
 
     Floats are written with full precision (``repr``), NaN as an empty cell, bools as
-    ``true``/``false``. Returns the written paths, in topic order of the log.
+    ``true``/``false``. Returns the written paths, in topic order of the log. The log is
+    read (bounded) before anything is written: :class:`companion.recorder.LogReadError`
+    leaves ``out_dir`` untouched; ``warnings`` gets the truncated-tail line, if any.
     """
+    log = read_log(log_path, warnings)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    for topic, columns in read_log(log_path).items():
+    for topic, columns in log.items():
         path = out / f"{topic_file_stem(topic)}.csv"
         names = list(columns)
         rows = len(next(iter(columns.values()))) if columns else 0
@@ -117,7 +120,7 @@ def _figure(
     return path
 
 
-def plot_log(log_path: Path | str, out_dir: Path | str) -> list[Path]:
+def plot_log(log_path: Path | str, out_dir: Path | str, warnings: list[str] | None = None) -> list[Path]:
     """Write PNG figures of a log into ``out_dir`` (created); returns their paths.
 
     One figure per topic with numeric fields, one subplot per field group (a field and its
@@ -126,11 +129,12 @@ def plot_log(log_path: Path | str, out_dir: Path | str) -> list[Path]:
     ``<topic>_2.png``, ...). If topics with ``force`` in their name exist, a combined
     ``force.png`` (``force_combined.png`` if a topic is itself named ``/force``) overlays them
     (measured vs desired force). Events are vertical dotted lines.
-    The x axis is ``t_s`` [s] as recorded.
+    The x axis is ``t_s`` [s] as recorded. The log is read (bounded) before anything is
+    written; ``warnings`` gets the truncated-tail line, if any.
     """
+    log = read_log(log_path, warnings)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    log = read_log(log_path)
     events: list[tuple[float, str]] = []
     if EVENTS_TOPIC in log and _TIME_FIELD in log[EVENTS_TOPIC]:
         ev = log[EVENTS_TOPIC]

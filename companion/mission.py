@@ -22,12 +22,16 @@ from __future__ import annotations
 import enum
 import math
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from companion.control.arm_kinematics import PlanarArmKinematics
 from companion.control.trajectory import quintic_blend
 from companion.profile import CONFIG_DIR, ProfileError, Strict, Vec3, _f, load_yaml_tree, validate_tree
+
+if TYPE_CHECKING:
+    from companion.app_profile import AppProfile
 
 MISSION_DIR = CONFIG_DIR / "missions"
 
@@ -323,9 +327,58 @@ def mission_path(name: str) -> Path:
     return path
 
 
-def load_mission(name_or_path: str) -> Mission:
-    """Load, validate and order-check a mission file (ProfileError names file and field)."""
+def check_targets(
+    mission: Mission, source: str, profile: AppProfile, profile_source: str = "the profile"
+) -> None:
+    """Refuse targets the vehicle must not be sent to (ProfileError, one line each): a goto
+    or return outside the profile's ``safety.geofence`` (a take-off above it, when the start
+    is known: ``sim.start_position_m``), a retract posture outside the arm's joint limits
+    (``vehicle.arm.joint_min_rad``/``joint_max_rad``), an approach target out of the arm's
+    reach or reached only outside those limits (the elbow the approach uses)."""
+    arm = profile.vehicle.arm
+    fence = profile.safety.geofence
+    kinematics = PlanarArmKinematics(arm.link_lengths_m)
+    problems: list[str] = []
+    for i, phase in enumerate(mission.phases):
+        where = f"phases.{i}"
+        if isinstance(phase, GotoPhase) and phase.position_m is not None:  # goto and return
+            if not fence.contains(phase.position_m):
+                problems.append(f"{source}: {where}.position_m ({phase.type}): {list(phase.position_m)} m is "
+                                f"outside the geofence of {profile_source} (allowed: {fence.describe()})")
+        elif isinstance(phase, TakeoffPhase) and profile.sim is not None:
+            top = profile.sim.start_position_m[2] + phase.altitude_m
+            if top > fence.max_m[2]:
+                problems.append(f"{source}: {where}.altitude_m (takeoff): {phase.altitude_m:g} m above "
+                                f"the start at z = {profile.sim.start_position_m[2]:g} m is above the "
+                                f"geofence of {profile_source} "
+                                f"(allowed: z up to {fence.max_m[2]:g} m; safety.geofence)")
+        elif isinstance(phase, RetractPhase):
+            problem = arm.joint_problem(phase.joints_rad, f"{where}.joints_rad")
+            if problem is not None:
+                problems.append(f"{source}: {problem} of {profile_source}")
+        elif isinstance(phase, ApproachPhase):
+            try:
+                q = kinematics.inverse(*phase.target)
+            except ValueError as err:
+                problems.append(f"{source}: {where}.target (approach): {err} for the links "
+                                f"{list(arm.link_lengths_m)} m of {profile_source}")
+                continue
+            problem = arm.joint_problem(q, f"{where}.target")
+            if problem is not None:
+                problem = problem.replace(" at ", " would be at ", 1)
+                problems.append(f"{source}: {problem} of {profile_source}")
+    if problems:
+        raise ProfileError(problems)
+
+
+def load_mission(
+    name_or_path: str, profile: AppProfile | None = None, profile_source: str = "the profile"
+) -> Mission:
+    """Load, validate and order-check a mission file (ProfileError names file and field);
+    with ``profile``, also its targets against the profile's limits (:func:`check_targets`)."""
     path = mission_path(name_or_path)
     mission: Mission = validate_tree(load_yaml_tree(path), str(path), Mission)
     check_order(mission, str(path))
+    if profile is not None:
+        check_targets(mission, str(path), profile, profile_source)
     return mission

@@ -4,6 +4,14 @@ A profile file may name other files under ``include:`` (paths relative to the fi
 are merged first, in order, and the file's own keys override them. Every leaf has a unit
 (in its name and description) and an allowed range; anything unknown is refused.
 
+Reading is bounded (a profile or mission is hostile input until validated): regular files
+only (a FIFO or a device is refused before it is opened, and the open never blocks), at
+most :data:`MAX_YAML_BYTES` per file, UTF-8 text, at most :data:`MAX_YAML_NODES` nodes once
+``&anchor``/``*alias`` references are expanded (an alias bomb is refused while it is being
+parsed, before anything is built), nesting at most :data:`MAX_YAML_DEPTH` deep, includes at
+most :data:`MAX_INCLUDE_DEPTH` levels deep and :data:`MAX_INCLUDE_FILES` files per profile.
+Every problem line is at most :data:`MAX_PROBLEM_CHARS` characters.
+
 pydantic is used because it reports *where* a value is wrong (the dotted field path) and
 why, and keeps the ranges next to the field; the messages are reshaped into one line per
 problem: ``FILE: FIELD: PROBLEM (allowed: RANGE)``.
@@ -13,6 +21,9 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import re
+import stat
 import types
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -26,12 +37,46 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 
 
+MAX_YAML_BYTES = 1 << 20
+"""Largest profile, mission or include file [bytes] (the shipped ones are below 7 KiB)."""
+MAX_YAML_NODES = 100_000
+"""Most YAML nodes in one file once aliases are expanded (the shipped ones have < 1,000)."""
+MAX_YAML_ALIASES = 10_000
+"""Most ``*alias`` references in one file."""
+MAX_YAML_DEPTH = 64
+"""Deepest nesting of mappings and sequences in one file."""
+MAX_INCLUDE_DEPTH = 16
+"""Most levels of ``include:`` below the file given."""
+MAX_INCLUDE_FILES = 64
+"""Most files read for one profile (the file itself and every include, counted each time)."""
+MAX_PROBLEM_CHARS = 500
+"""Longest problem line; longer ones are cut (a huge value must not become a huge message)."""
+MAX_PROBLEMS = 30
+"""Most problem lines reported at once (the rest are counted)."""
+
+
+def _clip(text: str, limit: int = MAX_PROBLEM_CHARS) -> str:
+    """``text`` on one line, at most ``limit`` characters (the cut is said)."""
+    text = " ".join(text.split()) if ("\n" in text or "\r" in text) else text
+    if len(text) <= limit:
+        return text
+    tail = f" ... [cut: {len(text)} characters in all]"
+    return text[: limit - len(tail)] + tail
+
+
 class ProfileError(Exception):
-    """A profile cannot be used; ``str(err)`` is one line per problem, naming file and field."""
+    """A profile cannot be used; ``str(err)`` is one line per problem, naming file and field.
+
+    Each line is clipped to :data:`MAX_PROBLEM_CHARS` and at most :data:`MAX_PROBLEMS` lines
+    are kept (the number left out is said), whatever the input was.
+    """
 
     def __init__(self, problems: list[str]) -> None:
-        super().__init__("\n".join(problems))
-        self.problems = problems
+        kept = [_clip(str(p)) for p in problems[:MAX_PROBLEMS]]
+        if len(problems) > MAX_PROBLEMS:
+            kept.append(f"... and {len(problems) - MAX_PROBLEMS} more problems")
+        super().__init__("\n".join(kept))
+        self.problems = kept
 
 
 class Strict(BaseModel):
@@ -78,11 +123,41 @@ class PlatformVehicle(Strict):
     max_torque_nm: PositiveVec3 = _f(unit="N m")
 
 
+JointAngles = tuple[
+    Annotated[float, Field(ge=-3.2, le=3.2)],
+    Annotated[float, Field(ge=-3.2, le=3.2)],
+    Annotated[float, Field(ge=-3.2, le=3.2)],
+]
+"""Three joint angles [rad], each within one turn (|q| <= 3.2 rad)."""
+
+
 class ArmVehicle(Strict):
+    """The arm; ``q = 0`` hangs straight down, positive towards the wall (+x)."""
+
     link_masses_kg: PositiveVec3 = _f(unit="kg")
     link_lengths_m: PositiveVec3 = _f(unit="m")
     mount_offset_m: Vec3 = _f(unit="m", doc="arm base in the platform body frame (coupled)")
     torque_limit_nm: PositiveVec3 = _f(unit="N m", doc="servo torque limits")
+    # joint 1 no higher than 0.1 rad above horizontal (the link would meet the platform);
+    # joints 2 and 3 short of folding back onto the previous link
+    joint_min_rad: JointAngles = _f((-1.67, -2.6, -2.6), unit="rad", doc="lower joint limits")
+    joint_max_rad: JointAngles = _f((1.67, 2.6, 2.6), unit="rad", doc="upper joint limits")
+
+    @model_validator(mode="after")
+    def _limits_ordered(self) -> ArmVehicle:
+        for i, (low, high) in enumerate(zip(self.joint_min_rad, self.joint_max_rad, strict=True)):
+            if not low < high:
+                raise ValueError(
+                    f"joint {i + 1}: joint_min_rad must be below joint_max_rad, got {low} >= {high}")
+        return self
+
+    def joint_problem(self, q: Sequence[float], field: str) -> str | None:
+        """The first joint of ``q`` [rad] outside the limits, as ``FIELD.I: PROBLEM (allowed: ...)``."""
+        for i, (value, low, high) in enumerate(zip(q, self.joint_min_rad, self.joint_max_rad, strict=True)):
+            if not low <= value <= high:
+                return (f"{field}.{i}: joint {i + 1} at {value:g} rad is outside the arm's joint limits "
+                        f"(allowed: {low:g} .. {high:g} rad; vehicle.arm.joint_min_rad, joint_max_rad)")
+        return None
 
 
 class Vehicle(Strict):
@@ -366,17 +441,151 @@ def _unalias(node: Any) -> Any:
     return node
 
 
-def load_yaml_tree(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """Read ``path`` with its ``include:`` files merged underneath it."""
-    path = path.resolve()
+_YamlLoader: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_text_file(path: Path, what: str = "a profile or mission file", limit: int = MAX_YAML_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes (ProfileError otherwise).
+
+    The kind of file is checked with ``os.stat`` before it is opened, and it is opened with
+    ``O_NONBLOCK`` and checked again (``fstat``): a FIFO or a device swapped in between can
+    neither block the open nor be read.
+    """
+    def refuse(problem: str) -> ProfileError:
+        return ProfileError([f"{path}: {problem}"])
+
+    try:
+        st = os.stat(path)
+        if not stat.S_ISREG(st.st_mode):
+            raise refuse(f"{_file_kind(st.st_mode)}, not a regular file; {what} must be a YAML file")
+        if st.st_size > limit:
+            raise refuse(f"{st.st_size} bytes, larger than the {limit} bytes {what} may have")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        try:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode):
+                raise refuse(f"{_file_kind(st.st_mode)}, not a regular file; {what} must be a YAML file")
+            chunks: list[bytes] = []
+            size = 0
+            while size <= limit:
+                chunk = os.read(fd, min(1 << 16, limit + 1 - size))
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                size += len(chunk)
+        finally:
+            os.close(fd)
+    except OSError as err:
+        raise refuse(f"cannot read: {err.strerror or err}") from err
+    if size > limit:
+        raise refuse(f"larger than the {limit} bytes {what} may have")
+    data = b"".join(chunks)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise refuse(f"not UTF-8 text (byte 0x{data[err.start]:02x} at offset {err.start}); "
+                     f"{what} must be a YAML file") from err
+    nul = text.find("\x00")
+    if nul >= 0:
+        raise refuse(f"binary data (a NUL byte at offset {nul}); {what} must be a YAML file")
+    return text
+
+
+def _check_yaml_events(text: str, source: str) -> None:
+    """Refuse, while parsing and before anything is built, a document that would expand to
+    more than :data:`MAX_YAML_NODES` nodes through aliases, has more than
+    :data:`MAX_YAML_ALIASES` aliases, nests deeper than :data:`MAX_YAML_DEPTH`, or refers
+    to an anchor from inside itself (a recursive alias)."""
+    expanded = aliases = 0
+    open_nodes: list[tuple[str | None, int]] = []  # (anchor, expanded count at its start)
+    sizes: dict[str, int] = {}  # anchor -> expanded size of its node
+
+    def refuse(event: yaml.Event, problem: str) -> ProfileError:
+        mark = event.start_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        return ProfileError([f"{source}: not a usable YAML file: {where}{problem}"])
+
+    for event in yaml.parse(text, Loader=_YamlLoader):
+        if isinstance(event, yaml.CollectionStartEvent):
+            if len(open_nodes) >= MAX_YAML_DEPTH:
+                raise refuse(event, f"nested more than {MAX_YAML_DEPTH} levels deep")
+            open_nodes.append((event.anchor, expanded))
+            expanded += 1
+        elif isinstance(event, yaml.CollectionEndEvent):
+            anchor, start = open_nodes.pop()
+            if anchor is not None:
+                sizes[anchor] = expanded - start
+        elif isinstance(event, yaml.ScalarEvent):
+            expanded += 1
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
+        elif isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_YAML_ALIASES:
+                raise refuse(event, f"more than {MAX_YAML_ALIASES} aliases")
+            if any(anchor == event.anchor for anchor, _ in open_nodes):
+                name = _clip(str(event.anchor), 80)
+                raise refuse(event, f"alias *{name} refers to a node that contains it")
+            expanded += sizes.get(str(event.anchor), 1)  # an undefined alias: the composer names it
+        if expanded > MAX_YAML_NODES:
+            raise refuse(event, f"more than {MAX_YAML_NODES} nodes once the aliases are expanded "
+                                "(an alias bomb?)")
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """``yaml.safe_load`` with the bounds of :func:`_check_yaml_events`; ProfileError names
+    ``source``, the line and the column of a problem."""
+    try:
+        _check_yaml_events(text, source)
+        return yaml.load(text, Loader=_YamlLoader)  # a safe loader: CSafeLoader or SafeLoader
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = " ".join(str(p) for p in (err.context, err.problem) if p)
+        raise ProfileError([f"{source}: not valid YAML: {where}{problem}"]) from err
+    except yaml.YAMLError as err:
+        raise ProfileError([f"{source}: not valid YAML: {err}"]) from err
+    except RecursionError as err:  # pragma: no cover - the depth bound comes first
+        raise ProfileError([f"{source}: not a usable YAML file: nested too deeply"]) from err
+
+
+def read_yaml_file(path: Path) -> Any:
+    """The YAML document of one file, bounded (:func:`read_text_file`, :func:`parse_yaml`)."""
+    return parse_yaml(read_text_file(path), str(path))
+
+
+def load_yaml_tree(
+    path: Path, _seen: tuple[Path, ...] = (), _files: list[int] | None = None
+) -> dict[str, Any]:
+    """Read ``path`` with its ``include:`` files merged underneath it.
+
+    At most :data:`MAX_INCLUDE_DEPTH` levels of includes and :data:`MAX_INCLUDE_FILES`
+    files in all (``_files`` counts them across the recursion).
+    """
+    try:
+        path = path.resolve()
+    except (OSError, RuntimeError) as err:  # a symlink loop
+        raise ProfileError([f"{path}: cannot read: {err}"]) from err
     if path in _seen:
         raise ProfileError([f"{path}: include: circular include"])
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as err:
-        raise ProfileError([f"{path}: cannot read: {err.strerror}"]) from err
-    except yaml.YAMLError as err:
-        raise ProfileError([f"{path}: not valid YAML: {err}"]) from err
+    if len(_seen) > MAX_INCLUDE_DEPTH:
+        raise ProfileError([f"{_seen[0]}: include: more than {MAX_INCLUDE_DEPTH} levels of includes "
+                            f"(reached {path})"])
+    files = _files if _files is not None else [0]
+    files[0] += 1
+    if files[0] > MAX_INCLUDE_FILES:
+        raise ProfileError([f"{_seen[0] if _seen else path}: include: more than {MAX_INCLUDE_FILES} "
+                            f"files read (includes of includes; reached {path})"])
+    data = read_yaml_file(path) or {}
     if not isinstance(data, dict):
         raise ProfileError([f"{path}: the top level must be a mapping"])
     data = _unalias(data)
@@ -385,7 +594,7 @@ def load_yaml_tree(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
     if isinstance(includes, str):
         includes = [includes]
     for inc in includes:
-        merged = _deep_merge(merged, load_yaml_tree(path.parent / str(inc), (*_seen, path)))
+        merged = _deep_merge(merged, load_yaml_tree(path.parent / str(inc), (*_seen, path), files))
     return _deep_merge(merged, data)
 
 
@@ -581,10 +790,7 @@ def apply_overrides(
             raise ProfileError([f"--set {item}: expected KEY=VALUE"])
         if _field_at(model, key) is None:
             raise ProfileError([f"--set {key}: no such key ({_nearby_keys(model, key)})"])
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as err:
-            raise ProfileError([f"--set {key}: cannot parse value '{raw}': {err}"]) from err
+        value = parse_yaml(raw, f"--set {key}")
         node = out
         parts = key.split(".")
         for part in parts[:-1]:
@@ -595,6 +801,10 @@ def apply_overrides(
             node = child
         node[parts[-1]] = value
     return out
+
+
+_FIELD_FIRST = re.compile(r"^[a-z_][a-z0-9_]*(\.[a-z0-9_]+)+: ")
+"""A model validator's message that starts with the dotted field it is about."""
 
 
 def validate_tree(tree: dict[str, Any], source: str, model: type[BaseModel] = StudyProfile) -> Any:
@@ -617,7 +827,12 @@ def validate_tree(tree: dict[str, Any], source: str, model: type[BaseModel] = St
                 f" (allowed: {allowed_range(info, item)})"
                 if info is not None and not is_section and not is_tag else ""
             )
-            problems.append(f"{source}: {loc or '<top>'}: {e['msg']}{got_text}{allowed}")
+            msg = e["msg"]
+            own = msg.removeprefix("Value error, ")
+            if not loc and e["type"] == "value_error" and _FIELD_FIRST.match(own):
+                problems.append(f"{source}: {own}")  # a model check that names its own field
+                continue
+            problems.append(f"{source}: {loc or '<top>'}: {msg}{got_text}{allowed}")
         raise ProfileError(problems) from err
 
 

@@ -57,24 +57,24 @@ import json
 import logging
 import math
 import os
+import stat
 import struct
 import time
+import zlib
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
 from mcap.records import Channel as McapChannel
-from mcap.records import Message as McapMessage
 from mcap.records import Schema as McapSchema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["EVENTS_TOPIC", "Channel", "Recorder", "RecorderHealth", "read_log"]
+__all__ = ["EVENTS_TOPIC", "Channel", "LogReadError", "Recorder", "RecorderHealth", "read_log"]
 
 _log = logging.getLogger(__name__)
 
@@ -595,46 +595,221 @@ class Recorder:
 # -- reading ---------------------------------------------------------------------------------
 
 
-_Msg = tuple[McapSchema | None, McapChannel, McapMessage]
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
+MAX_LOG_RECORD_BYTES = 256 << 20
+"""Largest record (a chunk, compressed) :func:`read_log` reads [bytes]; the recorder writes
+chunks of about 4 MiB."""
+MAX_LOG_CHUNK_BYTES = 64 << 20
+"""Largest decompressed chunk [bytes]."""
+MAX_LOG_DATA_BYTES = 512 << 20
+"""Most decompressed chunk bytes in one log [bytes] (a 50 s simulated flight has ~15 MiB)."""
+MAX_LOG_MESSAGES = 2_000_000
+"""Most messages in one log (a 50 s simulated flight has ~25,000)."""
+_ZSTD_MAX_WINDOW = 1 << 25  # [bytes]: the recorder's chunks need at most their own size
 
-def _indexed_messages(f: BinaryIO) -> list[_Msg]:
-    """All messages through the summary/index of a complete file, in file order."""
-    reader = make_reader(f)
-    if reader.get_summary() is None:
-        raise McapError("no summary")
-    return list(reader.iter_messages(log_time_order=False))
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
+_OP_DATA_END = 0x0F
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_CHUNK_HEAD = struct.Struct("<QQQII")
 
 
-def _sequential_messages(f: BinaryIO, path: Path) -> list[_Msg]:
-    """Read records in file order up to the truncated tail of a file whose writer died."""
-    f.seek(0)
+class LogReadError(ValueError):
+    """A flight log cannot be read: not an MCAP file, corrupt, or beyond a reader bound.
+    ``str(err)`` is one line naming the file."""
+
+
+_Msg = tuple[McapSchema | None, McapChannel, bytes | bytearray]
+
+
+def _decompress(compression: str, data: bytes, size: int, where: str) -> bytes | bytearray:
+    """A chunk's records, decompressed into a buffer of its declared ``size`` (bounded by
+    :data:`MAX_LOG_CHUNK_BYTES` before this is called): more or fewer bytes are an error."""
+    if compression == "":
+        out: bytes | bytearray = data
+        got = len(data)
+    elif compression == "zstd":
+        try:
+            import zstandard
+        except ImportError as err:  # pragma: no cover - zstandard comes with the recorder
+            raise LogReadError(f"{where}: zstd compression, but zstandard is not installed") from err
+        out = bytearray(size + 1)
+        view = memoryview(out)
+        got = 0
+        try:
+            dctx = zstandard.ZstdDecompressor(max_window_size=_ZSTD_MAX_WINDOW)
+            with dctx.stream_reader(io.BytesIO(data), read_across_frames=True) as reader:
+                while got <= size:
+                    n = reader.readinto(view[got : min(size + 1, got + (1 << 20))])
+                    if not n:
+                        break
+                    got += n
+        except zstandard.ZstdError as err:
+            raise LogReadError(f"{where}: corrupt zstd data ({_short(err)})") from err
+        finally:
+            view.release()
+        del out[got:]
+    else:
+        raise LogReadError(f"{where}: compression {compression[:40]!r} is not supported (zstd or none)")
+    if got != size:
+        text = f"more than {size}" if got > size else str(got)
+        raise LogReadError(f"{where}: {text} bytes of records, not the {size} its header says")
+    return out
+
+
+def _short(err: Exception, limit: int = 200) -> str:
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _Limits:
+    """Counters of one :func:`read_log` against the ``MAX_LOG_*`` bounds."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.data_bytes = 0
+        self.messages = 0
+
+    def chunk(self, size: int, offset: int) -> None:
+        if size > MAX_LOG_CHUNK_BYTES:
+            raise LogReadError(f"{self.path}: chunk at byte {offset}: {size} bytes decompressed, more than "
+                               f"the {MAX_LOG_CHUNK_BYTES} this reader takes")
+        self.data_bytes += size
+        if self.data_bytes > MAX_LOG_DATA_BYTES:
+            raise LogReadError(f"{self.path}: more than {MAX_LOG_DATA_BYTES} bytes of decompressed data, "
+                               "the most this reader takes")
+
+    def message(self) -> None:
+        self.messages += 1
+        if self.messages > MAX_LOG_MESSAGES:
+            raise LogReadError(f"{self.path}: more than {MAX_LOG_MESSAGES} messages, "
+                               "the most this reader takes")
+
+
+def _body_records(
+    body: bytes | bytearray, where: str, schemas: dict[int, McapSchema], channels: dict[int, McapChannel],
+    limits: _Limits, in_chunk: bool,
+) -> Iterator[tuple[int, int, int]]:
+    """``(opcode, start, end)`` of each record in ``body`` (a chunk's records); schema and
+    channel records are registered on the way, a record past the end is an error."""
+    pos = 0
+    n = len(body)
+    while pos < n:
+        if n - pos < 9:
+            raise LogReadError(f"{where}: a record cut short at byte {pos} of the chunk")
+        op, length = _RECORD_HEAD.unpack_from(body, pos)
+        start = pos + 9
+        end = start + length
+        if end > n:
+            raise LogReadError(f"{where}: a record of {length} bytes at byte {pos} runs past the chunk's end")
+        if in_chunk and op not in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+            raise LogReadError(f"{where}: record opcode 0x{op:02x} at byte {pos} is not allowed in a chunk")
+        yield op, start, end
+        pos = end
+
+
+def _register_record(op: int, record: bytes | bytearray, schemas: dict[int, McapSchema],
+                     channels: dict[int, McapChannel]) -> None:
+    """Schema and channel records (parsed by the mcap package from a bounded buffer)."""
+    stream = ReadDataStream(io.BytesIO(record))
+    if op == _OP_SCHEMA:
+        schema = McapSchema.read(stream)
+        schemas[schema.id] = schema
+    else:
+        channel = McapChannel.read(stream)
+        channels[channel.id] = channel
+
+
+def _records_in(
+    body: bytes | bytearray, where: str, schemas: dict[int, McapSchema], channels: dict[int, McapChannel],
+    limits: _Limits, in_chunk: bool,
+) -> Iterator[_Msg]:
+    for op, start, end in _body_records(body, where, schemas, channels, limits, in_chunk):
+        if op == _OP_MESSAGE:
+            if end - start < _MESSAGE_HEAD.size:
+                raise LogReadError(f"{where}: a message record of {end - start} bytes")
+            limits.message()
+            (channel_id,) = struct.unpack_from("<H", body, start)
+            chan = channels.get(channel_id)
+            if chan is not None:
+                yield schemas.get(chan.schema_id), chan, body[start + _MESSAGE_HEAD.size : end]
+        elif op in (_OP_SCHEMA, _OP_CHANNEL):
+            try:
+                _register_record(op, body[start:end], schemas, channels)
+            except (McapError, struct.error, ValueError, EOFError) as exc:
+                raise LogReadError(f"{where}: a corrupt {'schema' if op == _OP_SCHEMA else 'channel'} "
+                                   f"record ({type(exc).__name__})") from exc
+
+
+def _log_messages(f: BinaryIO, path: Path, size: int, tail: list[str]) -> Iterator[_Msg]:
+    """The messages of a recorder log in file order, read with bounds on every length.
+
+    A top-level record that runs past the end of the file is the tail of a log whose writer
+    died: reading stops there and ``tail`` gets one line saying so. Everything else that is
+    wrong (not MCAP, a corrupt chunk, a bound exceeded) raises :class:`LogReadError`.
+    """
     head = f.read(len(_MCAP_MAGIC))
-    if len(head) == len(_MCAP_MAGIC) and head != _MCAP_MAGIC:
-        raise McapError(f"{path}: not an MCAP file (magic {head!r})")
-    f.seek(0)
+    if head != _MCAP_MAGIC:
+        if len(head) < len(_MCAP_MAGIC) and _MCAP_MAGIC.startswith(head):  # the writer died at once
+            tail.append(f"{path}: empty or cut before the end of the MCAP magic ({size} bytes): no records")
+            return
+        raise LogReadError(f"{path}: not an MCAP file (it starts with {head[:8]!r})")
     schemas: dict[int, McapSchema] = {}
     channels: dict[int, McapChannel] = {}
-    out: list[_Msg] = []
-    records = StreamReader(f, skip_magic=False).records
+    limits = _Limits(path)
+    offset = len(_MCAP_MAGIC)
     while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            return out
-        except (McapError, struct.error, ValueError, EOFError, IndexError, OSError) as exc:
-            # the end-of-data error (EndOfFile) or a record cut by the kill
-            _log.info("%s: read up to a truncated tail (%s)", path, type(exc).__name__)
-            return out
-        if isinstance(record, McapSchema):
-            schemas[record.id] = record
-        elif isinstance(record, McapChannel):
-            channels[record.id] = record
-        elif isinstance(record, McapMessage):
-            chan = channels.get(record.channel_id)
-            if chan is not None:
-                out.append((schemas.get(chan.schema_id), chan, record))
+        if size - offset < 9:
+            tail.append(f"{path}: read up to a truncated tail at byte {offset} of {size} "
+                        "(no footer: the writer did not close the file)")
+            return
+        op, length = _RECORD_HEAD.unpack(f.read(9))
+        if length > size - offset - 9:
+            tail.append(f"{path}: read up to a truncated tail at byte {offset} of {size} (a record of "
+                        f"{length} bytes that the file does not hold: the writer did not finish it)")
+            return
+        if op in (_OP_FOOTER, _OP_DATA_END):
+            return  # the summary section repeats what the data section had
+        if length > MAX_LOG_RECORD_BYTES:
+            raise LogReadError(f"{path}: record at byte {offset}: {length} bytes, more than the "
+                               f"{MAX_LOG_RECORD_BYTES} this reader takes")
+        where = f"{path}: record at byte {offset}"
+        if op in (_OP_CHUNK, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+            body = f.read(length)
+            if len(body) != length:
+                raise LogReadError(f"{where}: the file shrank while it was read")
+            if op == _OP_CHUNK:
+                yield from _chunk_messages(body, offset, f"{path}: chunk at byte {offset}", schemas, channels,
+                                           limits)
+            else:
+                yield from _records_in(_RECORD_HEAD.pack(op, length) + body, where, schemas, channels,
+                                       limits, in_chunk=False)
+        else:
+            f.seek(length, io.SEEK_CUR)  # header, indexes, attachments, metadata: not needed
+        offset += 9 + length
+
+
+def _chunk_messages(body: bytes, offset: int, where: str, schemas: dict[int, McapSchema],
+                    channels: dict[int, McapChannel], limits: _Limits) -> Iterator[_Msg]:
+    if len(body) < _CHUNK_HEAD.size:
+        raise LogReadError(f"{where}: a chunk record of {len(body)} bytes")
+    _start, _end, size, crc, name_len = _CHUNK_HEAD.unpack_from(body, 0)
+    pos = _CHUNK_HEAD.size
+    if name_len > 64 or pos + name_len + 8 > len(body):
+        raise LogReadError(f"{where}: a corrupt chunk header (compression name of {name_len} bytes)")
+    compression = body[pos : pos + name_len].decode("utf-8", "replace")
+    pos += name_len
+    (data_len,) = struct.unpack_from("<Q", body, pos)
+    pos += 8
+    if data_len > len(body) - pos:
+        raise LogReadError(f"{where}: {data_len} bytes of records declared, "
+                           f"the chunk holds {len(body) - pos}")
+    limits.chunk(size, offset)
+    records = _decompress(compression, body[pos : pos + data_len], size, where)
+    if crc != 0 and zlib.crc32(records) != crc:
+        raise LogReadError(f"{where}: CRC mismatch of the decompressed records")
+    yield from _records_in(records, where, schemas, channels, limits, in_chunk=True)
 
 
 def _fields_of(schema: McapSchema | None) -> list[str]:
@@ -648,51 +823,101 @@ def _fields_of(schema: McapSchema | None) -> list[str]:
 
 
 def _column(values: list[Any]) -> np.ndarray:
-    """A column as the narrowest array: bool, float (missing/null -> NaN), else str."""
+    """A column as the narrowest array: bool, float (missing/null -> NaN), else str (object
+    when the strings are so long that a fixed-width array would exceed
+    :data:`_MAX_TEXT_ARRAY_BYTES`)."""
     present = [v for v in values if v is not None]
     if present and all(isinstance(v, bool) for v in present) and len(present) == len(values):
         return np.asarray(values, dtype=bool)
     if all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
-        if present and len(present) == len(values) and all(isinstance(v, int) for v in present):
-            return np.asarray(values, dtype=np.int64)
-        return np.asarray([np.nan if v is None else v for v in values], dtype=float)
-    return np.asarray(["" if v is None else str(v) for v in values], dtype=str)
+        try:
+            if present and len(present) == len(values) and all(isinstance(v, int) for v in present):
+                return np.asarray(values, dtype=np.int64)
+            return np.asarray([np.nan if v is None else v for v in values], dtype=float)
+        except OverflowError:  # an integer beyond int64 and float: kept as text
+            pass
+    texts = ["" if v is None else str(v) for v in values]
+    widest = max((len(t) for t in texts), default=0)
+    if widest * 4 * len(texts) > _MAX_TEXT_ARRAY_BYTES:
+        return np.asarray(texts, dtype=object)
+    return np.asarray(texts, dtype=str)
 
 
-def read_log(path: Path | str) -> dict[str, dict[str, np.ndarray]]:
+_MAX_TEXT_ARRAY_BYTES = 64 << 20
+MAX_LOG_FIELDS = 256
+"""Most fields of one topic."""
+MAX_LOG_CELLS = 20_000_000
+"""Most values (records x fields, over all topics) :func:`read_log` holds; the app logs about
+22,000 a second of flight, so about 15 minutes."""
+
+
+def read_log(path: Path | str, warnings: list[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
     """Read a recorder log: ``{topic: {field: column}}`` in file (= record) order.
 
-    Reads through the index of a complete file; for a file whose writer was killed (no summary
-    or footer) it falls back to reading records sequentially until the truncated tail.
-    :raises OSError: if the file cannot be opened. :raises McapError: if it is not an MCAP file.
+    Reads the file's records in order with a bound on every length and count (``MAX_LOG_*``:
+    a zstd bomb or a corrupt length is refused, not allocated), up to the footer, or up to
+    the truncated tail of a file whose writer was killed (then one line about it goes to
+    ``warnings``, if given, and to :mod:`logging`).
+    :raises OSError: if the file cannot be opened. :raises LogReadError: (one line) if it is
+    not a regular file, not an MCAP file, corrupt, or beyond a bound.
     Columns: float (JSON ``null`` -> NaN), int, bool or str arrays. Channels whose messages are
     not JSON are skipped.
     """
     path = Path(path)
-    with open(path, "rb") as f:
-        try:
-            messages = _indexed_messages(f)
-        except (McapError, struct.error, ValueError, EOFError, IndexError, KeyError, OSError):
-            messages = _sequential_messages(f, path)
-    rows: dict[str, list[dict[str, Any]]] = {}
-    fields: dict[str, list[str]] = {}
-    for schema, chan, msg in messages:
-        if chan.message_encoding != "json":
-            continue
-        try:
-            record = json.loads(msg.data)
-        except ValueError:
-            continue
-        if not isinstance(record, dict):
-            continue
-        if chan.topic not in rows:
-            rows[chan.topic] = []
-            fields[chan.topic] = _fields_of(schema)
-        rows[chan.topic].append(record)
-        names = fields[chan.topic]
-        if len(record) != len(names) or any(k not in names for k in record):
-            names.extend(k for k in record if k not in names)
+    st = os.stat(path)
+    if not stat.S_ISREG(st.st_mode):
+        raise LogReadError(f"{path}: not a regular file (a flight log is an .mcap file)")
+    tail: list[str] = []
+    columns: dict[str, dict[str, list[Any]]] = {}  # topic -> field -> values, one per record
+    counts: dict[str, int] = {}
+    cells = 0
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    with open(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise LogReadError(f"{path}: not a regular file (a flight log is an .mcap file)")
+        for schema, chan, data in _log_messages(f, path, st.st_size, tail):
+            if chan.message_encoding != "json":
+                continue
+            try:
+                record = json.loads(data)
+            except (ValueError, RecursionError):
+                continue
+            if not isinstance(record, dict):
+                continue
+            cols = columns.get(chan.topic)
+            if cols is None:
+                cols = columns[chan.topic] = {name: [] for name in _fields_of(schema)[:MAX_LOG_FIELDS]}
+                counts[chan.topic] = 0
+            n = counts[chan.topic]
+            complete = len(record) == len(cols)
+            for key, value in record.items():
+                col = cols.get(key)
+                if col is None:
+                    if len(cols) >= MAX_LOG_FIELDS:
+                        raise LogReadError(f"{path}: topic {chan.topic[:80]!r} has more than "
+                                           f"{MAX_LOG_FIELDS} fields, the most this reader takes")
+                    col = cols[key] = [None] * n
+                    cells += n
+                    complete = False
+                col.append(value)
+            if not complete:
+                for col in cols.values():
+                    if len(col) == n:
+                        col.append(None)
+            n += 1
+            counts[chan.topic] = n
+            cells += len(cols)
+            if cells > MAX_LOG_CELLS:
+                raise LogReadError(f"{path}: more than {MAX_LOG_CELLS} values, the most this reader "
+                                   "holds (about 15 minutes of flight)")
+    for line in tail:
+        _log.info("%s", line)
+    if warnings is not None:
+        warnings.extend(tail)
     out: dict[str, dict[str, np.ndarray]] = {}
-    for topic, recs in rows.items():
-        out[topic] = {name: _column([r.get(name) for r in recs]) for name in fields[topic]}
+    for topic, cols in columns.items():
+        out[topic] = {}
+        for name in list(cols):
+            out[topic][name] = _column(cols.pop(name))  # each list freed once it is an array
     return out
