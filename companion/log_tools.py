@@ -52,6 +52,8 @@ def export_csv(log_path: Path | str, out_dir: Path | str, warnings: list[str] | 
     leaves ``out_dir`` untouched; ``warnings`` gets the truncated-tail line, if any.
     """
     log = read_log(log_path, warnings)
+    if not log:
+        return []  # nothing to write (a log cut before its first record): no folder either
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -133,6 +135,8 @@ def plot_log(log_path: Path | str, out_dir: Path | str, warnings: list[str] | No
     written; ``warnings`` gets the truncated-tail line, if any.
     """
     log = read_log(log_path, warnings)
+    if not log:
+        return []  # nothing to draw: no folder either
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     events: list[tuple[float, str]] = []
