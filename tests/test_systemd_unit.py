@@ -112,6 +112,30 @@ def test_unit_matches_the_app_contract() -> None:
     # What the app's control loop would derive from it (systemd passes WATCHDOG_USEC).
     notifier = Notifier("/run/systemd/notify", watchdog_usec=2_000_000)
     assert notifier.watchdog_interval_s == pytest.approx(1.0)
-    assert "AF_CAN" in s["RestrictAddressFamilies"][0].split()
+    # only what the app uses: sd_notify/journal, UDP to mavlink-router on 127.0.0.1, SocketCAN
+    assert sorted(s["RestrictAddressFamilies"][0].split()) == ["AF_CAN", "AF_INET", "AF_UNIX"]
     assert s["IPAddressDeny"] == ["any"] and s["IPAddressAllow"] == ["localhost"]
     assert s["CPUSchedulingPolicy"] == ["fifo"] and s["RestrictRealtime"] == ["yes"]
+
+
+# Peak RSS of a whole simulated mission, `/usr/bin/time -v companion --sim --speed inf`
+# (Maximum resident set size: 66,492 kB), and the most the flight log's bounded queues hold
+# while the disk fails (60,000 records per topic, about 100 MB for the app's topics).
+MEASURED_PEAK_MB = 66.5
+LOG_QUEUES_MB = 100.0
+
+
+def _bytes(size: str) -> int:
+    units = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+    return int(size[:-1]) * units[size[-1]] if size[-1] in units else int(size)
+
+
+def test_memory_is_capped_with_margin() -> None:
+    """MemoryMax= is set (OOMScoreAdjust=-900 alone would let a leak take the Pi), at least
+    twice what the app was measured to need, and no lower than what it may mlock."""
+    s = _unit_settings()
+    assert s["OOMScoreAdjust"] == ["-900"]
+    cap = _bytes(s["MemoryMax"][0])
+    assert cap >= 2 * (MEASURED_PEAK_MB + LOG_QUEUES_MB) * (1 << 20)
+    assert cap <= 1 << 30  # a cap, not a formality, on a Pi with 1-8 GiB
+    assert _bytes(s["LimitMEMLOCK"][0]) <= cap
