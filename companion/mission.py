@@ -366,6 +366,7 @@ def check_targets(
             problem = arm.joint_problem(q, f"{where}.target")
             if problem is not None:
                 problem = problem.replace(" at ", " would be at ", 1)
+                problem = problem.replace(" rad is outside ", " rad, outside ", 1)
                 problems.append(f"{source}: {problem} of {profile_source}")
     if problems:
         raise ProfileError(problems)
