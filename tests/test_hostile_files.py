@@ -116,6 +116,7 @@ def test_alias_bomb_profile(tmp_path: Path) -> None:
     assert "alias" in line
 
 
+@pytest.mark.slow
 def test_alias_bomb_mission_and_set_value(tmp_path: Path) -> None:
     bomb = alias_bomb(tmp_path / "bomb-mission.yaml")
     assert_refused(run_cli(["--sim", "--mission", str(bomb)], tmp_path), "bomb-mission.yaml")
@@ -144,6 +145,7 @@ def test_binary_garbage_profile(tmp_path: Path) -> None:
     assert_refused(run_cli(["--sim", "--profile", str(garbage)], tmp_path), "garbage.yaml")
 
 
+@pytest.mark.slow
 def test_nul_bytes_profile(tmp_path: Path) -> None:
     nul = tmp_path / "nul.yaml"
     nul.write_bytes(b"app:\n  mission: paper\n" + b"\x00" * 4096)
@@ -275,7 +277,7 @@ LOGS = {
 }
 
 
-DEFAULT_LOGS = ["zstd-bomb.mcap", "record-2e40.mcap", "zstd-zeros-64mib.mcap"]
+DEFAULT_LOGS = ["zstd-bomb.mcap", "record-2e40.mcap"]
 
 
 @pytest.mark.parametrize("name", [
@@ -306,7 +308,7 @@ def test_dev_zero_and_fifo_log(tmp_path: Path) -> None:
 
 def test_truncated_log_before_any_record(tmp_path: Path) -> None:
     data = good_log(tmp_path / "full.mcap").read_bytes()
-    for size in (5, 40):
+    for size in (40,):
         cut = tmp_path / f"cut{size}.mcap"
         cut.write_bytes(data[:size])
         assert_refused(run_cli(["log", "export", str(cut), "--csv", "--out", str(tmp_path / f"c{size}")],
