@@ -130,6 +130,11 @@ def _fail(lines: Sequence[str]) -> int:
     return EXIT_USAGE
 
 
+def _warn(lines: Sequence[str]) -> None:
+    for line in lines:
+        print(f"companion: warning: {line}", file=sys.stderr)
+
+
 def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
     names = ControllerVariant.names()
     if args.compare:
@@ -148,8 +153,11 @@ def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
 def run_scenario(args: argparse.Namespace) -> int:
     if args.scenario == "faults":
         from companion.flightlog.run_dirs import RunDirError, claim_run_dir
-        from companion.study.fault_matrix import run_matrix_command
+        from companion.study.fault_matrix import matrix_input_problems, run_matrix_command
 
+        problems = matrix_input_problems(list(args.overrides), args.jobs)
+        if problems:  # refused before a run folder is made
+            return _fail(problems)
         try:
             with claim_run_dir(args.out, Path("runs") / "faults", FAULTS_MARKERS) as out_dir:
                 return run_matrix_command(out_dir, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
@@ -225,10 +233,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from companion.flightlog.tools import LogFileError, plot_log
 
         out = args.plot_out or args.log.parent / "figures"
+        warnings: list[str] = []
         try:
-            paths = plot_log(args.log, out, mission=args.plot_mission)
+            paths = plot_log(args.log, out, mission=args.plot_mission, warnings=warnings)
         except LogFileError as err:
             return _fail([str(err)])
+        _warn(warnings)
         print(f"wrote {len(paths)} figures to {out}/")
         return 0
     if args.command == "log":
@@ -237,10 +247,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         from companion.flightlog.tools import LogFileError, export_csv
 
         out = args.export_out or args.log.parent / "csv"
+        warnings = []
         try:
-            paths = export_csv(args.log, out)
+            paths = export_csv(args.log, out, warnings)
         except LogFileError as err:
             return _fail([str(err)])
+        _warn(warnings)
         print(f"wrote {len(paths)} CSV files to {out}/")
         return 0
     if args.command == "install-service":
@@ -276,7 +288,8 @@ def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[o
     try:
         faults = validate_fault_args(list(getattr(args, "faults", []) or []))
         profile = load_app_profile(profile_path, list(getattr(args, "overrides", []) or []), faults)
-        mission = load_mission(getattr(args, "mission", None) or profile.app.mission)
+        mission = load_mission(getattr(args, "mission", None) or profile.app.mission, profile,
+                               str(profile_path or "config/app/sim.yaml"))
         check_schedule(profile.faults, [p.type for p in mission.phases], bool(getattr(args, "wire", False)))
     except ProfileError as err:
         return _fail(err.problems)
@@ -362,7 +375,7 @@ def run_check(profile_path: Path) -> int:
 
     try:
         profile = load_app_profile(profile_path)
-        load_mission(profile.app.mission)
+        load_mission(profile.app.mission, profile, str(profile_path))
     except ProfileError as err:
         return _fail(err.problems)
     print(f"profile {profile_path}: valid")

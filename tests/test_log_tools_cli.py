@@ -65,7 +65,7 @@ def test_an_app_log_gives_a_timing_panel_per_loop_and_a_force_figure(tmp_path: P
         (lambda d: d, "not a regular file"),
         (lambda d: _write(d / "junk.mcap", b"\x00\x01junk" * 100), "not an MCAP file"),
         (lambda d: _write(d / "empty.mcap", b""), "no records"),
-        (lambda d: _write(d / "text.mcap", b"hello"), "no records"),
+        (lambda d: _write(d / "text.mcap", b"hello"), "not an MCAP file"),
         (lambda d: _truncated(d, 40), "no records"),
     ],
 )

@@ -43,14 +43,15 @@ def _cell(value: object) -> str:
     return str(value)
 
 
-def export_csv(log_path: Path | str, out_dir: Path | str) -> list[Path]:
+def export_csv(log_path: Path | str, out_dir: Path | str, warnings: list[str] | None = None) -> list[Path]:
     """Write one CSV per topic into ``out_dir`` (created): header = field names, ``t_s`` first.
 
     Floats are written with full precision (``repr``), NaN as an empty cell, bools as
-    ``true``/``false``. Returns the written paths, in topic order of the log.
+    ``true``/``false``. Returns the written paths, in topic order of the log. The log is read
+    (bounded) before anything is written; ``warnings`` gets the truncated-tail line, if any.
     :raises LogFileError: the log is missing or unreadable, or ``out_dir`` cannot be a folder.
     """
-    log = _read(Path(log_path))
+    log = _read(Path(log_path), warnings)
     out = _out_folder(out_dir)
     written: list[Path] = []
     for topic, columns in log.items():
@@ -289,18 +290,20 @@ def _mission_limits(log_path: Path, mission: str | None) -> dict[str, float]:
     return {"mission max_force_n": max(peaks)} if peaks else {}
 
 
-def _read(log_path: Path) -> dict[str, dict[str, np.ndarray]]:
+def _read(log_path: Path, warnings: list[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
     """:func:`read_log`, every failure one :class:`LogFileError` naming the path."""
     if not log_path.exists():
         raise LogFileError(f"{log_path}: no such file")
     if not log_path.is_file():
         raise LogFileError(f"{log_path}: not a regular file")
     try:
-        log = read_log(log_path)
+        log = read_log(log_path, warnings)
     except OSError as err:
         raise LogFileError(f"{log_path}: cannot read: {err.strerror or err}") from err
     except Exception as err:  # any decoder error of a damaged or foreign file: one line
-        text = str(err).splitlines()[0][:200] if str(err) else type(err).__name__
+        text = str(err).splitlines()[0][:300] if str(err) else type(err).__name__
+        if str(log_path) in text:  # the bounded reader's errors name the file already
+            raise LogFileError(text) from err
         raise LogFileError(f"{log_path}: not a readable flight log (MCAP): {text}") from err
     if not any(len(next(iter(c.values()), ())) for c in log.values()):
         raise LogFileError(f"{log_path}: no records (not an MCAP flight log, or empty)")
@@ -318,7 +321,8 @@ def _out_folder(out_dir: Path | str) -> Path:
     return out
 
 
-def plot_log(log_path: Path | str, out_dir: Path | str, mission: str | None = None) -> list[Path]:
+def plot_log(log_path: Path | str, out_dir: Path | str, mission: str | None = None,
+             warnings: list[str] | None = None) -> list[Path]:
     """Write PNG figures of a log into ``out_dir`` (created); returns their paths.
 
     One figure per topic with numeric fields, one subplot per field group (a field and its
@@ -334,7 +338,7 @@ def plot_log(log_path: Path | str, out_dir: Path | str, mission: str | None = No
     :raises LogFileError: the log is missing or unreadable, or ``out_dir`` cannot be a folder.
     """
     log_path = Path(log_path)
-    log = _read(log_path)
+    log = _read(log_path, warnings)
     out = _out_folder(out_dir)
     events: list[_Event] = []
     if EVENTS_TOPIC in log and _TIME_FIELD in log[EVENTS_TOPIC]:

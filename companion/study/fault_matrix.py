@@ -236,7 +236,7 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     params, expected = MATRIX[kind]
     entry = {"kind": kind, "after_phase": "contact", "at_s": FAULT_AT_S, **params}
     profile = load_app_profile(None, ["app.on_stop=hold", *overrides], [entry])
-    mission: Mission = load_mission(MATRIX_MISSION)
+    mission: Mission = load_mission(MATRIX_MISSION, profile)
     spec = profile.faults[0]
     deadline = detection_bound_s(kind, profile, spec) + reaction_bound_s(kind, profile)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -333,17 +333,23 @@ def run_matrix(out_dir: Path, overrides: Sequence[str] = (), kinds: Sequence[str
     return rows
 
 
-def run_matrix_command(out: Path | None, overrides: list[str], quiet: bool = False, jobs: int = 1) -> int:
-    """``companion scenario faults``: 0 when every row is ok, 1 if not, 2 for bad input."""
-    out_dir = out or Path("runs") / "faults"
+def matrix_input_problems(overrides: list[str], jobs: int) -> list[str]:
+    """What is wrong with ``companion scenario faults``'s options (empty: nothing), checked
+    before a run folder is made."""
     try:
         load_app_profile(None, ["app.on_stop=hold", *overrides])
     except ProfileError as err:
-        for line in err.problems:
+        return list(err.problems)
+    return [] if jobs >= 1 else [f"--jobs: must be >= 1, got {jobs}"]
+
+
+def run_matrix_command(out: Path | None, overrides: list[str], quiet: bool = False, jobs: int = 1) -> int:
+    """``companion scenario faults``: 0 when every row is ok, 1 if not, 2 for bad input."""
+    out_dir = out or Path("runs") / "faults"
+    problems = matrix_input_problems(overrides, jobs)
+    if problems:
+        for line in problems:
             print(f"companion: error: {line}", file=sys.stderr)
-        return 2
-    if jobs < 1:
-        print(f"companion: error: --jobs: must be >= 1, got {jobs}", file=sys.stderr)
         return 2
     started = time.monotonic()
     rows = run_matrix(out_dir, overrides, progress=not quiet, jobs=jobs)
