@@ -260,32 +260,13 @@ class App:
 
     # ------------------------------------------------------------------ preflight
     async def _preflight(self) -> list[str]:
-        """Profile valid (it is, or we would not be here), links, servos, force sensor."""
-        problems: list[str] = []
-        deadline = self.clock.now() + 3.0
-        d = self.devices
-        while self.clock.now() < deadline:
-            if (
-                d.autopilot.latest_state() is not None
-                and d.joints.latest() is not None
-                and d.force_sensor.latest() is not None
-                and d.autopilot.status().link_ok
-            ):
-                break
-            await self.clock.sleep(0.05)
-        if not d.autopilot.status().link_ok or d.autopilot.latest_state() is None:
-            problems.append("autopilot: no telemetry")
-        elif d.autopilot.status().armed:
-            # e.g. a service restart in the air: never start a mission from the top there
-            problems.append("autopilot: already armed; a mission starts disarmed on the ground")
-        sample = d.joints.latest()
-        if sample is None:
-            problems.append("joints: no reply from the servos")
-        elif any(sample.error_code):
-            problems.append(f"joints: servo error codes {sample.error_code}")
-        if d.force_sensor.latest() is None:
-            problems.append("force sensor: not streaming")
-        return problems
+        """The preflight checks (companion.preflight), waiting up to the phase's timeout."""
+        from companion.preflight import run_preflight
+
+        timeout = next((p.timeout_s for p in self.mission.phases if p.type == "preflight"), 30.0)
+        result = await run_preflight(self.devices, self.profile, self.clock, timeout_s=timeout,
+                                     report=lambda text: self._event("preflight", text))
+        return result.problems
 
     # ------------------------------------------------------------------ loops
     def _measured_pose(self, vs: VehicleState | None = None) -> Pose | None:
@@ -436,6 +417,7 @@ class App:
             joint_error_code=js.error_code,
             joint_temperature_c=js.temperature_c,
             arm_missed_periods=self._arm_missed_in_a_row,
+            autopilot_decision=status.autopilot_decision,
         )
 
     def _contact_checks(self, t: float, force: float, penetration_m: float) -> None:
@@ -736,6 +718,8 @@ class App:
                 self._event("fault", f"control loop failed: {loops.exception()!r}")
                 await self._without_loops(mission)
             self.result = mission.result() if mission.done() and not mission.cancelled() else MissionResult()
+            if self._loops_failed and self.result.aborted_reason in ("", "stopped"):
+                self.result.aborted_reason = f"control loop failed: {loops.exception()!r}"
         finally:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -812,6 +796,9 @@ class App:
             "phases_completed": result.phases_completed,
             "mission_complete": result.mission_complete,
             "aborted_reason": result.aborted_reason,
+            # the mission stopped before its arm phase completed: nothing was flown
+            "aborted_before_takeoff": bool(result.aborted_reason) and result.aborted_reason != "stopped"
+            and "arm" not in result.phases_completed,
             "force_error_rms_n": st.rms(),
             "force_error_peak_n": st.peak if st.n else None,
             "force_peak_n": self.force_peak_n,

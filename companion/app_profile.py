@@ -53,6 +53,16 @@ class MavlinkDevice(Strict):
     telemetry_rate_hz: float = _f(
         250.0, unit="Hz", gt=0.0, le=1000.0,
         doc="ATTITUDE and LOCAL_POSITION_NED requested at this rate (the contact was validated at 250 Hz)")
+    offboard_loss_timeout_s: float = _f(
+        1.0, unit="s", gt=0.0, le=5.0,
+        doc="preflight: the autopilot's offboard-loss timeout (ArduCopter GUID_TIMEOUT, PX4 COM_OF_LOSS_T) "
+            "must not exceed this (PX4's default is 1 s, ArduCopter's 3 s)")
+    battery_cells: int | None = _f(
+        None, unit="cells", ge=1, le=14,
+        doc="preflight: the pack's cell count (PX4 BAT1_N_CELLS, and the voltage per cell); null = no check")
+    set_parameters: bool = Field(
+        default=False, description="preflight may set GUID_OPTIONS bit 3, the offboard-loss timeout and "
+                           "BAT1_N_CELLS on the autopilot to what this profile says")
 
 
 class ServoCfg(Strict):

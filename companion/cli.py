@@ -21,6 +21,7 @@ from companion.control.variants import ControllerVariant
 from companion.profile import ProfileError, StudyProfile, load_study_profile, scenario_names
 
 EXIT_USAGE = 2
+EXIT_ABORTED_BEFORE_TAKEOFF = 3  # the mission stopped before takeoff (preflight, arming refused)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -270,6 +271,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         "phases_completed",
         "mission_complete",
         "aborted_reason",
+        "aborted_before_takeoff",
         "force_error_rms_n",
         "true_force_error_rms_n",
         "force_peak_n",
@@ -282,6 +284,11 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         if name in ("arm", "platform", "physics"):
             print(f"loop {name:9s} lateness p99 {t['lateness_p99_us']:8.1f} us  overruns {t['overruns']}")
     print(f"log: {summary['log']}  summary: {Path(summary['log']).parent / 'summary.json'}")
+    if summary.get("aborted_before_takeoff"):
+        # nothing was armed (or it never left the ground): say so, and exit 3, which the
+        # systemd unit does not restart (RestartPreventExitStatus=3)
+        print(f"companion: aborted before takeoff: {summary['aborted_reason']}", file=sys.stderr)
+        return EXIT_ABORTED_BEFORE_TAKEOFF
     if sim:
         return 0 if summary["mission_complete"] or summary["aborted_reason"] == "stopped" else 1
     # onboard, an aborted mission has ended in its safe sequence: that is not a failure for
@@ -290,23 +297,27 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
 
 
 def run_check(profile_path: Path) -> int:
-    """Preflight report: profile valid, autopilot link and mode, servos, force sensor."""
+    """Preflight report, one line per check (companion.preflight, as the mission runs it,
+    waiting up to the mission's preflight timeout), then the force sensor's tare; exit 1 on
+    any failure."""
     import asyncio
 
     from companion.app_profile import load_app_profile
     from companion.devices import build_devices
     from companion.mission import load_mission
+    from companion.preflight import Check, run_preflight
+    from companion.scheduler import RealClock
 
     try:
         profile = load_app_profile(profile_path)
-        load_mission(profile.app.mission)
+        mission = load_mission(profile.app.mission)
     except ProfileError as err:
         return _fail(err.problems)
     print(f"profile {profile_path}: valid")
+    timeout = next((p.timeout_s for p in mission.phases if p.type == "preflight"), 30.0)
 
-    async def check() -> list[tuple[str, bool, str]]:
+    async def check() -> list[Check]:
         devices = build_devices(profile)
-        rows: list[tuple[str, bool, str]] = []
         for start in devices.start:
             await start()
         step = devices.physics_step
@@ -321,39 +332,15 @@ def run_check(profile_path: Path) -> int:
         try:
             for dev in (devices.autopilot, devices.joints, devices.force_sensor):
                 await dev.open()
-            await asyncio.sleep(3.0)
-            st = devices.autopilot.status()
-            rows.append(
-                (
-                    "autopilot link",
-                    st.link_ok and devices.autopilot.latest_state() is not None,
-                    f"mode {st.mode.value}, armed {st.armed}, {devices.description['autopilot']}",
-                )
-            )
-            js = devices.joints.latest()
-            ok = js is not None and not any(js.error_code)
-            limits = profile.vehicle.arm.torque_limit_nm
-            detail = (
-                "no reply"
-                if js is None
-                else (
-                    f"q {tuple(round(v, 3) for v in js.position_rad)} rad, T {js.temperature_c} C, "
-                    f"errors {js.error_code}, torque limits {limits} N m"
-                )
-            )
-            rows.append(("servos", ok, detail))
-            try:
-                await devices.force_sensor.tare()
-                fs = devices.force_sensor.latest()
-                rows.append(
-                    (
-                        "force sensor",
-                        fs is not None,
-                        f"streaming, tared, reads {fs.force_n if fs else None} N",
-                    )
-                )
-            except Exception as err:  # any driver error is a failed check, reported
-                rows.append(("force sensor", False, f"tare failed: {err}"))
+            result = await run_preflight(devices, profile, RealClock(), timeout_s=timeout,
+                                         report=lambda text: print(f"  ... {text}", flush=True))
+            checks = list(result.checks)
+            if devices.force_sensor.latest() is not None:
+                try:
+                    await devices.force_sensor.tare()
+                    checks.append(Check("force sensor tare", True, "tared"))
+                except Exception as err:  # any driver error is a failed check, reported
+                    checks.append(Check("force sensor tare", False, f"tare failed: {err}"))
         finally:
             if stepper is not None:
                 stepper.cancel()
@@ -361,12 +348,16 @@ def run_check(profile_path: Path) -> int:
                 await dev.close()
             for stop in devices.stop:
                 await stop()
-        return rows
+        return checks
 
-    rows = asyncio.run(check())
-    for name, ok, detail in rows:
-        print(f"  [{'ok' if ok else 'FAIL'}] {name:15s} {detail}")
-    return 0 if all(ok for _, ok, _ in rows) else 1
+    checks = asyncio.run(check())
+    for c in checks:
+        print(f"  {c.line()}")
+    failed = [c for c in checks if not c.ok]
+    if failed:
+        print(f"companion check: {len(failed)} of {len(checks)} checks failed: nothing would be armed",
+              file=sys.stderr)
+    return 0 if not failed else 1
 
 
 if __name__ == "__main__":

@@ -270,8 +270,10 @@ class MissionRunner:
         self.setpoints.platform_path = QuinticSegment(self.clock.now(), 0.0, p, p)
         self.setpoints.platform_active = True
         await self.clock.sleep(1.2)
-        await self._call("arm", self.autopilot.arm())
+        # armed in the offboard-capable mode itself (PX4 OFFBOARD with the stream running,
+        # ArduCopter GUIDED: both allow arming there), never armed in another mode first
         await self._call("offboard", self.autopilot.set_mode(FlightMode.OFFBOARD))
+        await self._call("arm", self.autopilot.arm())
 
     async def _fly_to(self, target: Triple, speed_m_s: float, tolerance_m: float, settle_s: float) -> None:
         now = self.clock.now()
@@ -470,7 +472,12 @@ class MissionRunner:
             sp.platform_active = False
             self.event("safe", "platform left to the pilot: no more commands to the autopilot")
             return
-        if not self.autopilot.status().armed:
+        status = self.autopilot.status()
+        if not status.armed:
+            return
+        if status.autopilot_decision:  # a failsafe the autopilot took: its decision stands
+            sp.platform_active = False
+            self.event("safe", f"platform left to the autopilot: {status.autopilot_decision}")
             return
         if self.clock.now() < start:
             sp.platform_active = False
@@ -497,6 +504,10 @@ class MissionRunner:
         ``until_s`` [s]; True once accepted."""
         retries = 0
         while True:
+            decision = self.autopilot.status().autopilot_decision
+            if decision:  # a failsafe the autopilot took: never countermanded
+                self.event("safe", f"{mode.value} not sent: {decision}")
+                return True
             try:
                 await self.autopilot.set_mode(mode)
             except (CommandTimeoutError, LinkLostError) as err:

@@ -14,7 +14,9 @@ Rules (thresholds from ``safety:`` in the app profile, :class:`SafetyCfg`):
   ``link_loss_action_after_s`` to hold or land (as configured);
 * ``pilot_takeover``: armed, the companion flying the platform, and the autopilot leaves
   offboard after having been in it -> force to zero, the arm folded; never command the
-  platform again;
+  platform again. The same, whatever the companion is doing, when the autopilot reports
+  a mode it took by itself (``AutopilotStatus.autopilot_decision``: a failsafe such as
+  PX4's offboard-loss RTL): the companion never countermands it with a hold or a land;
 * ``contact_force`` / ``penetration``: above the contact phase's ``max_force_n`` /
   ``max_penetration_m`` -> force to zero within ``force_to_zero_s``, retract;
 * ``force_sensor``: no new sample for ``force_stale_s``, a non-finite reading, or a jump
@@ -163,6 +165,7 @@ class HealthSample:
     joint_error_code: Sequence[int]
     joint_temperature_c: Sequence[float]
     arm_missed_periods: int
+    autopilot_decision: str = ""  # AutopilotStatus.autopilot_decision
 
 
 @dataclass
@@ -265,6 +268,9 @@ class SafetySupervisor:
 
     def _takeover(self, h: HealthSample) -> Reaction | None:
         s = self._s
+        if h.armed and h.autopilot_decision:
+            return self._new(h.t_s, Fault.PILOT_TAKEOVER,
+                             f"the autopilot's own decision, not countermanded: {h.autopilot_decision}")
         if not (h.commanding_platform and h.armed):
             return None
         if h.mode is FlightMode.OFFBOARD:

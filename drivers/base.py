@@ -56,10 +56,11 @@ class LinkLostError(DriverError):
 class CommandRejectedError(DriverError):
     """The device answered a command with a refusal (e.g. COMMAND_ACK with a failure)."""
 
-    def __init__(self, command: str, result: str) -> None:
-        super().__init__(f"{command} rejected: {result}")
+    def __init__(self, command: str, result: str, reason: str = "") -> None:
+        super().__init__(f"{command} rejected: {result}" + (f" ({reason})" if reason else ""))
         self.command = command
         self.result = result
+        self.reason = reason  # the device's own words, e.g. ArduPilot's 'PreArm: ...' text
 
 
 class CommandTimeoutError(DriverError):
@@ -68,6 +69,14 @@ class CommandTimeoutError(DriverError):
 
 class UnsupportedCommandError(DriverError):
     """The backend cannot carry out this command safely (e.g. thrust read as climb rate)."""
+
+
+class FlavourMismatchError(DriverConfigError):
+    """The autopilot's HEARTBEAT names another autopilot than the profile's ``flavour``.
+
+    Nothing is armed or commanded: PX4 and ArduPilot number their modes differently (PX4's
+    OFFBOARD main mode 6 is ArduCopter's RTL), so every mode request would be wrong.
+    """
 
 
 # --------------------------------------------------------------------------------------
@@ -170,6 +179,12 @@ class AutopilotStatus:
     battery_remaining: float = float("nan")  # 0..1, nan if unknown
     link_ok: bool = True
     status_text: str = ""
+    # The autopilot's own name of its mode (e.g. 'AUTO.RTL', 'BRAKE'); '' if the backend has none.
+    mode_name: str = ""
+    # Non-empty while armed in a mode the companion did not ask for (a failsafe such as PX4's
+    # offboard-loss RTL, or the pilot's mode switch): the autopilot's decision, which the
+    # companion must not countermand (no HOLD or LAND over it). Says which mode and why.
+    autopilot_decision: str = ""
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,6 +23,17 @@ Presents as (system 1, component 1):
   ``GCS_MAVLINK_Copter::handle_message_set_attitude_target`` does; attitude timeout
   GUID_TIMEOUT 3 s (level, hold altitude).
 
+Both: HEARTBEAT.autopilot names the flavour; AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE
+(148) or REQUEST_AUTOPILOT_CAPABILITIES; COMMAND_INT for the same commands as
+COMMAND_LONG; PARAM_REQUEST_READ by name or index, PARAM_SET, PARAM_REQUEST_LIST;
+GLOBAL_POSITION_INT, GPS_RAW_INT, EXTENDED_SYS_STATE and HOME_POSITION (what a general
+client such as MAVSDK reads), around a fixed home. ``ekf_origin_delay_s``: the estimator
+has no origin for that long after start (ArduCopter streams no LOCAL_POSITION_NED then,
+and neither autopilot arms: "PreArm: Need Position Estimate"), GPS without a fix. Refusals
+(arming, mode) come as STATUSTEXT from ArduCopter and as EVENT messages from PX4 (its
+arming checks report through events), with the DENIED COMMAND_ACK. ArduCopter HOLD is
+requested as BRAKE (17) or LOITER (5) and the heartbeat shows the number asked for.
+
 Time: ``step(dt_s)`` advances simulation time (physics at ``physics_hz``) and sends what is
 due; with ``realtime=True`` ``start()`` also runs a task calling it against the wall clock.
 Faults: ``go_silent(duration_s)`` (send nothing), ``lose_link(duration_s)`` (send and
@@ -39,6 +50,7 @@ import math
 import os
 import random
 import socket
+import struct
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -74,8 +86,13 @@ _ARDU_MODES: dict[FcMode, int] = {
 _ARDU_REQUEST: dict[int, FlightMode] = {
     0: FlightMode.MANUAL, 2: FlightMode.MANUAL, 5: FlightMode.HOLD, 16: FlightMode.HOLD,
     4: FlightMode.OFFBOARD, 20: FlightMode.OFFBOARD, 9: FlightMode.LAND, 6: FlightMode.RETURN,
-    21: FlightMode.RETURN,
+    21: FlightMode.RETURN, 17: FlightMode.HOLD,
 }
+#: Where the emulated vehicle's local origin is on the globe (deg, deg, m AMSL).
+_HOME_LAT_LON_ALT = (47.3977419, 8.5455938, 488.0)
+_EARTH_RADIUS_M = 6378137.0
+#: Component id of the emulator's events (libevents: the id's top byte) and its text ids.
+_EVENT_COMPONENT = 1
 _RATE_BITS = 0b111
 _IGNORE_THROTTLE = 64
 _IGNORE_ATTITUDE = 128
@@ -100,6 +117,34 @@ def _quaternion_from_euler(roll: float, pitch: float, yaw: float) -> list[float]
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
     return [cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
             cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr]
+
+
+class _EventMessage(mavlink.MAVLink_message):
+    """MAVLink EVENT (410; pymavlink 2.4 lacks it), packed as common.xml lays it out on the
+    wire: id u32, event_time_boot_ms u32, sequence u16, destination component and system,
+    log_levels (u8 each), arguments u8[40]; CRC extra 160. Only sent, never parsed here."""
+
+    crc_extra = 160
+    _packer = struct.Struct("<IIHBBB40s")
+
+    def __init__(self, dest_component: int, dest_system: int, event_id: int, time_boot_ms: int,
+                 sequence: int, log_levels: int, arguments: bytes) -> None:
+        mavlink.MAVLink_message.__init__(self, 410, "EVENT")
+        self._payload_fields = (event_id, time_boot_ms, sequence, dest_component, dest_system,
+                                log_levels, arguments[:40].ljust(40, b"\x00"))
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        return bytes(self._pack(mav, self.crc_extra, self._packer.pack(*self._payload_fields),
+                                force_mavlink1=force_mavlink1))
+
+
+class _CommandIntAsLong:
+    """A COMMAND_INT read as a COMMAND_LONG (x, y scaled back to degrees; same commands)."""
+
+    def __init__(self, m: Any) -> None:
+        self.command = m.command
+        self.param1, self.param2, self.param3, self.param4 = m.param1, m.param2, m.param3, m.param4
+        self.param5, self.param6, self.param7 = m.x * 1e-7, m.y * 1e-7, m.z
 
 
 class _Writer:
@@ -159,6 +204,8 @@ class VehicleEmulator:
         component_id: int = 1,
         estimate: Callable[[], tuple[Sequence[float], Sequence[float], Sequence[float], Sequence[float]]]
         | None = None,
+        ekf_origin_delay_s: float = 0.0,
+        battery_cells: int = 4,
     ) -> None:
         if flavour not in ("px4", "ardupilot"):
             raise ValueError(f"flavour must be 'px4' or 'ardupilot', got {flavour!r}")
@@ -198,8 +245,12 @@ class VehicleEmulator:
             if self._ardupilot else
             {"MIS_TAKEOFF_ALT": (2.5, mavlink.MAV_PARAM_TYPE_REAL32),
              "COM_OF_LOSS_T": (fc_params.offboard_loss_timeout_s, mavlink.MAV_PARAM_TYPE_REAL32),
-             "MPC_THR_HOVER": (hover_thrust_normalised, mavlink.MAV_PARAM_TYPE_REAL32)}
+             "MPC_THR_HOVER": (hover_thrust_normalised, mavlink.MAV_PARAM_TYPE_REAL32),
+             "BAT1_N_CELLS": (float(battery_cells), mavlink.MAV_PARAM_TYPE_INT32)}
         )
+        self.ekf_origin_delay_s = ekf_origin_delay_s
+        self._ardu_numbers: dict[FcMode, int] = {}  # the ArduCopter number each mode was asked as
+        self._event_seq = 0
         self._ardu_guided_number = 4
         # message id -> interval [s] (None = off); defaults of an onboard link
         self.stream_intervals_s: dict[int, float | None] = {
@@ -207,6 +258,10 @@ class VehicleEmulator:
             mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 1 / 50,
             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1 / 30,
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 1 / 5,
+            mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+            mavlink.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
         }
         self._defaults = dict(self.stream_intervals_s)
         self._next_due: dict[int, float] = {}
@@ -222,9 +277,10 @@ class VehicleEmulator:
         self._text_id = 0
         self.stats: dict[str, int] = {}
         self.received: dict[str, int] = {}
-        self.battery_v = 16.4
+        self.battery_v = 4.1 * battery_cells
         self.last_setpoint_normalised = float("nan")
         self.last_mocap: Any = None
+        self.sent_events: list[tuple[int, str]] = []  # (EVENT id, the text it stands for)
 
     # ---- lifecycle ----------------------------------------------------------------------
 
@@ -341,11 +397,16 @@ class VehicleEmulator:
             self.fc.update(self.physics_dt_s)
             self._emit_due()
 
+    @property
+    def ekf_ready(self) -> bool:
+        """The estimator has its origin (``ekf_origin_delay_s`` after start)."""
+        return self.sim_time_s >= self.ekf_origin_delay_s
+
     def _emit_due(self) -> None:
         self._refresh_signing_clock()
         t = self.sim_time_s
         for severity, text in self.fc.events:
-            self._send_statustext(severity, text)
+            self._report(severity, text)
         self.fc.events.clear()
         if t >= self._next_hb:
             self._next_hb = max(self._next_hb + self.heartbeat_period_s, t)
@@ -384,12 +445,22 @@ class VehicleEmulator:
     def _time_boot_ms(self) -> int:
         return int(self.sim_time_s * 1000.0) & 0xFFFFFFFF
 
+    def _send_autopilot_version(self) -> None:
+        caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+        # flight_sw_version: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE
+        version = (1 << 24 | 15 << 16 | 0 << 8 | 255) if not self._ardupilot else (4 << 24 | 6 << 16 | 255)
+        zeros = bytes(8)
+        self._mav.send(self._mav.autopilot_version_encode(
+            caps, version, 0, 0, 0, zeros, zeros, zeros, 0, 0, 0x1000 + self.system_id))
+
     def custom_mode(self) -> int:
         """HEARTBEAT.custom_mode of the current mode."""
         if self._ardupilot:
             if self.fc.mode is FcMode.OFFBOARD:
                 return self._ardu_guided_number
-            return _ARDU_MODES[self.fc.mode]
+            return self._ardu_numbers.get(self.fc.mode, _ARDU_MODES[self.fc.mode])
         main, sub = _PX4_MODES[self.fc.mode]
         return main << 16 | sub << 24
 
@@ -425,6 +496,12 @@ class VehicleEmulator:
             return
         mav = self._mav
         tb = self._time_boot_ms()
+        if msg_id in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT,
+                      mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_HOME_POSITION):
+            self._send_general(msg_id, tb)
+            return
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED and not self.ekf_ready:
+            return  # ArduCopter: no local position before the EKF has an origin
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             remaining = max(0, 100 - int(self.sim_time_s / 60.0))
             mav.send(mav.sys_status_encode(0, 0, 0, 200, int(self.battery_v * 1000), 800,
@@ -438,6 +515,57 @@ class VehicleEmulator:
             mav.send(mav.attitude_quaternion_encode(tb, *q, *rate))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             mav.send(mav.local_position_ned_encode(tb, *pos, *vel))
+
+    def _send_general(self, msg_id: int, tb: int) -> None:
+        """The messages a general client reads: global position, GPS, landed state, home."""
+        mav = self._mav
+        lat0, lon0, alt0 = _HOME_LAT_LON_ALT
+        ready = self.ekf_ready
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed = (mavlink.MAV_LANDED_STATE_ON_GROUND if not self.fc.armed or self.fc.landed()
+                      else mavlink.MAV_LANDED_STATE_IN_AIR)
+            mav.send(mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed))
+            return
+        if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+            fix = mavlink.GPS_FIX_TYPE_3D_FIX if ready else mavlink.GPS_FIX_TYPE_NO_FIX
+            mav.send(mav.gps_raw_int_encode(int(self.sim_time_s * 1e6), fix, int(lat0 * 1e7),
+                                            int(lon0 * 1e7), int(alt0 * 1000), 80, 120, 0, 0,
+                                            12 if ready else 3))
+            return
+        if not ready:
+            return
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            home = self.fc.home_m
+            q = [1.0, 0.0, 0.0, 0.0]
+            mav.send(mav.home_position_encode(int(lat0 * 1e7), int(lon0 * 1e7), int(alt0 * 1000),
+                                              float(home[0]), -float(home[1]), -float(home[2]), q,
+                                              0.0, 0.0, 0.0))
+            return
+        pos, vel, att, _ = self._ned_state()
+        lat = lat0 + math.degrees(pos[0] / _EARTH_RADIUS_M)
+        lon = lon0 + math.degrees(pos[1] / (_EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        rel = -pos[2] - float(self.fc.home_m[2])  # above home [m]
+        heading = int(math.degrees(att[2]) % 360.0 * 100)
+        mav.send(mav.global_position_int_encode(
+            tb, int(lat * 1e7), int(lon * 1e7), int((alt0 - pos[2]) * 1000), int(rel * 1000),
+            int(vel[0] * 100), int(vel[1] * 100), int(vel[2] * 100), heading))
+
+    def _report(self, severity: int, text: str) -> None:
+        """A status report of the autopilot: PX4 sends its refusals as events, the rest
+        (and all of ArduCopter's) as STATUSTEXT."""
+        if not self._ardupilot and "denied" in text.lower():
+            self._send_event(severity, text)
+        else:
+            self._send_statustext(severity, text)
+
+    def _send_event(self, severity: int, text: str) -> None:
+        """One EVENT (libevents over MAVLink): id = component << 24 | a 24-bit sub id of
+        the text; no arguments; log_levels = internal << 4 | external (both ``severity``)."""
+        sub_id = sum((i + 1) * b for i, b in enumerate(text.encode())) & 0xFFFFFF
+        self._event_seq = (self._event_seq + 1) & 0xFFFF
+        self.sent_events.append((_EVENT_COMPONENT << 24 | sub_id, text))
+        self._mav.send(_EventMessage(0, 0, _EVENT_COMPONENT << 24 | sub_id, self._time_boot_ms(),
+                                     self._event_seq, (severity << 4) | severity, bytes(40)))
 
     def _send_statustext(self, severity: int, text: str) -> None:
         data = text.encode("utf-8")[:200]
@@ -488,15 +616,19 @@ class VehicleEmulator:
                 and m.target_component in (0, self.component_id))
 
     def _handle(self, m: Any, t: str) -> None:
-        if t == "COMMAND_LONG" and self._for_us(m):
-            result = self._command(m)
+        if t in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(m):
+            result = self._command(m if t == "COMMAND_LONG" else _CommandIntAsLong(m))
             self._mav.send(self._mav.command_ack_encode(
                 m.command, int(result), 0, 0, m.get_srcSystem(), m.get_srcComponent()))
         elif t == "SET_ATTITUDE_TARGET" and self._for_us(m):
             self._attitude_target(m)
         elif t == "PARAM_REQUEST_READ" and self._for_us(m):
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
-            self._send_param(name.rstrip("\x00"))
+            name = name.rstrip("\x00")
+            if int(m.param_index) >= 0:  # by index: the name is ignored (MAVLink param protocol)
+                names = list(self.params)
+                name = names[int(m.param_index)] if int(m.param_index) < len(names) else ""
+            self._send_param(name)
         elif t == "PARAM_REQUEST_LIST" and self._for_us(m):
             for name in self.params:
                 self._send_param(name)
@@ -521,6 +653,10 @@ class VehicleEmulator:
         cmd = int(m.command)
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if m.param1 == 1.0:
+                if not fc.armed and not self.ekf_ready:
+                    self._report(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate"
+                                 if self._ardupilot else "Arming denied: no position estimate")
+                    return CommandResult.DENIED
                 return fc.arm()[0]
             return fc.disarm(force=int(m.param2) == _FORCE_DISARM_MAGIC)[0]
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
@@ -534,6 +670,8 @@ class VehicleEmulator:
                 res = fc.set_mode(mode)[0]
                 if res is CommandResult.ACCEPTED and mode is FlightMode.OFFBOARD:
                     self._ardu_guided_number = number
+                if res is CommandResult.ACCEPTED:
+                    self._ardu_numbers[FcMode(mode.value)] = number
                 return res
             key = (int(m.param2), int(m.param3))
             if key == (4, 2):
@@ -549,6 +687,16 @@ class VehicleEmulator:
             return fc.takeoff(rel)[0]
         if cmd == mavlink.MAV_CMD_NAV_LAND:
             return fc.land()[0]
+        if cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            wanted = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+                      if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES else int(m.param1))
+            if wanted == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                self._send_autopilot_version()
+                return CommandResult.ACCEPTED
+            if wanted in self._defaults:
+                self._send_stream(wanted)
+                return CommandResult.ACCEPTED
+            return CommandResult.UNSUPPORTED
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id = int(m.param1)
             if msg_id not in self._defaults:

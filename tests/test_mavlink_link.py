@@ -248,8 +248,12 @@ def test_ardupilot_refuses_offboard_when_thrust_would_be_climb_rate() -> None:
             with pytest.raises(UnsupportedCommandError, match="GUID_OPTIONS"):
                 await ap.set_mode(FlightMode.OFFBOARD)
             assert emu.fc.mode.name != "OFFBOARD"
-            with pytest.raises(UnsupportedCommandError, match="climb rate"):
-                ap.send_attitude_target(AttitudeSetpoint(0.0, WEIGHT_N, (0.0, 0.0, 0.0)))
+            # never raised from the control loop: not sent, counted
+            ap.send_attitude_target(AttitudeSetpoint(0.0, WEIGHT_N, (0.0, 0.0, 0.0)))
+            assert ap.health().error_counts["refused_setpoint"] == 1
+            assert "climb rate" in ap.health().detail
+            await asyncio.sleep(0.1)
+            assert emu.received.get("SET_ATTITUDE_TARGET", 0) == 0
         async with rig("ardupilot", emu_kw={"guid_options": 8 | 1}) as (emu, ap):
             await wait_for(lambda: ap.status().link_ok, 3.0, "link")
             await ap.set_mode(FlightMode.OFFBOARD)

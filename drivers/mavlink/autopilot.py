@@ -16,7 +16,14 @@ Timing rules (interfaces.md, checked against PX4/ArduPilot sources):
   a heartbeat brings it back (and the message rates are requested again, the autopilot
   may have rebooted);
 * every SET_ATTITUDE_TARGET is the offboard keep-alive; there is no background re-sender,
-  so a hung control loop lets PX4's COM_OF_LOSS_T / ArduPilot's GUID_TIMEOUT fire.
+  so a hung control loop lets PX4's COM_OF_LOSS_T / ArduPilot's GUID_TIMEOUT fire;
+* a stall of the companion itself is not a link loss: before the heartbeat (or telemetry)
+  age is judged, the datagrams queued on the socket during the stall are read;
+* the autopilot named by HEARTBEAT.autopilot (MAV_AUTOPILOT_PX4 / _ARDUPILOTMEGA) must be
+  the profile's flavour: otherwise every command is refused (FlavourMismatchError);
+* a mode the autopilot entered by itself while armed (a failsafe, the pilot's switch) is
+  reported in ``AutopilotStatus.autopilot_decision``; a refused arm or mode change carries
+  the autopilot's reason (the STATUSTEXTs and PX4 EVENTs that came with the refusal).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import hashlib
 import hmac
 import math
 import time
+from collections import deque
 from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -44,6 +52,7 @@ from companion.drivers.base import (
     DriverConfigError,
     ErrorCounter,
     Flavour,
+    FlavourMismatchError,
     FlightMode,
     LinkLostError,
     MocapPose,
@@ -52,8 +61,8 @@ from companion.drivers.base import (
     VehicleState,
 )
 
-from . import frames
-from .modes import decode_mode, encode_mode, mode_name
+from . import events, frames
+from .modes import PX4_AUTO_SUB, PX4_MAIN, decode_mode, encode_mode, mode_name, px4_custom_mode
 from .thrust_map import ThrustMap, ThrustMapParams
 from .transport import Endpoint, make_transport, parse_url
 
@@ -77,6 +86,20 @@ _DEFAULT_RATES: Mapping[str, float] = MappingProxyType(
 
 
 _T = TypeVar("_T")
+
+events.register()  # PX4's EVENT messages (pymavlink 2.4 has no EVENT)
+
+#: HEARTBEAT.autopilot -> flavour (MAV_AUTOPILOT enum).
+_AUTOPILOT_FLAVOUR = {
+    mavlink.MAV_AUTOPILOT_PX4: Flavour.PX4,
+    mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: Flavour.ARDUPILOT,
+}
+#: The latest state older than this [s] on a UDP link: read what is queued first.
+_CATCH_UP_AFTER_S = 0.02
+#: After a refused command, texts that trail its COMMAND_ACK are awaited this long [s].
+_REFUSAL_TEXT_GRACE_S = 0.15
+#: Texts of at most this MAV_SEVERITY (WARNING) are a refusal's reason.
+_REASON_SEVERITY = mavlink.MAV_SEVERITY_WARNING
 
 #: Long STATUSTEXTs collected at once (chunks of older incomplete ones are discarded).
 _MAX_TEXT_ASSEMBLIES = 4
@@ -328,6 +351,16 @@ class MavlinkAutopilot(AsyncDevice):
         self._adapt_last: float | None = None
         self._cmd_lock: asyncio.Lock | None = None
         self._link_event: asyncio.Event | None = None
+        self._heartbeat_autopilot: int | None = None  # HEARTBEAT.autopilot of the autopilot
+        self._flavour_problem = ""  # set when that is not the profile's flavour
+        self._system_status = mavlink.MAV_STATE_UNINIT
+        self._requested_mode: int | None = None  # custom_mode the companion last asked for
+        self._decision = ""  # AutopilotStatus.autopilot_decision
+        self._recent_texts: deque[StatusText] = deque(maxlen=32)
+        self._last_rx_s = -math.inf  # when a message of the autopilot was last handled
+        self._catching_up = False
+        self._seen: set[str] = set()  # message types received from the autopilot
+        self._gps: tuple[int, int] | None = None  # GPS_RAW_INT fix_type, satellites_visible
 
     # ---- signing ----------------------------------------------------------------------
 
@@ -453,6 +486,8 @@ class MavlinkAutopilot(AsyncDevice):
         cfg = self.config
         if m.get_srcSystem() != cfg.system_id or m.get_srcComponent() != cfg.component_id:
             return False  # another system/component on the bus (GCS, camera, ourselves)
+        self._last_rx_s = self._clock()
+        self._seen.add(t)
         handler = _HANDLERS.get(t)
         if handler is None:
             return True
@@ -462,18 +497,49 @@ class MavlinkAutopilot(AsyncDevice):
     def _on_heartbeat(self, m: Any) -> None:
         if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
             return
-        expected = (mavlink.MAV_AUTOPILOT_PX4 if self.flavour is Flavour.PX4
-                    else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
-        if m.autopilot != expected:
-            self._errors.count("flavour_mismatch", f"heartbeat autopilot={m.autopilot}, "
-                               f"profile says {self.flavour.value}")
+        autopilot = int(m.autopilot)
+        detected = _AUTOPILOT_FLAVOUR.get(autopilot)
+        if detected is not self.flavour and autopilot != self._heartbeat_autopilot:
+            self._flavour_problem = (
+                f"the profile's flavour is '{self.flavour.value}' but the autopilot's HEARTBEAT "
+                f"says {_autopilot_name(autopilot)}"
+                + (f": set {self.field_prefix}.flavour: {detected.value}" if detected else ""))
+            self._errors.count("flavour_mismatch", self._flavour_problem)
+        elif detected is self.flavour:
+            self._flavour_problem = ""
+        self._heartbeat_autopilot = autopilot
         self._last_hb_s = self._clock()
+        previous = self._custom_mode
         self._armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         self._custom_mode = int(m.custom_mode)
-        self._mode = decode_mode(self.flavour, self._custom_mode)
+        self._system_status = int(m.system_status)
+        # decoded with the numbering of the autopilot that is there (the status tells the truth)
+        self._mode = decode_mode(detected or self.flavour, self._custom_mode)
+        self._judge_mode_change(previous, detected or self.flavour)
         if self._link_event is not None:
             self._link_event.set()
         self._check_status_waiters()
+
+    def _judge_mode_change(self, previous: int, flavour: Flavour) -> None:
+        """Set or clear ``autopilot_decision``: armed, and the mode changed to one the
+        companion did not ask for (PX4 AUTO.TAKEOFF -> AUTO.LOITER is its own plan)."""
+        now = self._custom_mode
+        requested = self._requested_mode
+        if not self._armed or now == requested:
+            self._decision = ""
+            return
+        if now == previous or requested is None:
+            return
+        if (flavour is Flavour.PX4 and requested == _PX4_TAKEOFF and previous == _PX4_TAKEOFF
+                and now == _PX4_LOITER):
+            self._requested_mode = now  # the takeoff is done: PX4 holds, as asked
+            return
+        status = self._system_status
+        why = (" (failsafe: system status "
+               f"{mavlink.enums['MAV_STATE'][status].name.removeprefix('MAV_STATE_')})"
+               if status in (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY) else "")
+        self._decision = (f"{mode_name(flavour, now)}: the autopilot left "
+                          f"{mode_name(flavour, previous)} by itself{why}")
 
     def _refuse(self, name: str, values: tuple[float, ...]) -> bool:
         """True (and count ``invalid_value``) if a telemetry frame carries a non-finite value.
@@ -565,11 +631,26 @@ class MavlinkAutopilot(AsyncDevice):
             if assembled is None:
                 return
             text = assembled
-        self._status_text = text
-        st = StatusText(self._clock(), int(m.severity), text)
+        self._publish_text(StatusText(self._clock(), int(m.severity), text))
+
+    def _publish_text(self, st: StatusText) -> None:
+        self._status_text = st.text
+        self._recent_texts.append(st)
         for q in self._text_queues:
             if _put_drop_oldest(q, st):
                 self._errors.count("dropped", "status_texts() consumer too slow")
+
+    def _on_event(self, m: Any) -> None:
+        # PX4 reports arming and mode refusals as events (libevents over MAVLink EVENT):
+        # an id (component << 24 | sub id) and packed arguments, the text being in the
+        # autopilot's event metadata. Shown with its id; log_levels' low 4 bits are the
+        # external log level, numbered as MAV_SEVERITY.
+        args = bytes(m.arguments).rstrip(b"\x00")
+        text = f"PX4 event {int(m.id):#010x}" + (f" args {args.hex()}" if args else "")
+        self._publish_text(StatusText(self._clock(), int(m.log_levels) & 0x0F, text))
+
+    def _on_gps_raw(self, m: Any) -> None:
+        self._gps = (int(m.fix_type), int(m.satellites_visible))
 
     def _assemble_text(self, msg_id: int, chunk_seq: int, text: str) -> str | None:
         """Collect the chunks of one long STATUSTEXT; the whole text once its last chunk came.
@@ -716,12 +797,32 @@ class MavlinkAutopilot(AsyncDevice):
 
     # ---- status -----------------------------------------------------------------------
 
-    def _link_ok(self) -> bool:
+    def _heartbeat_fresh(self) -> bool:
         return (self._is_open and self._last_hb_s is not None
                 and self._clock() - self._last_hb_s < self.config.heartbeat_timeout_s)
 
+    def _link_ok(self) -> bool:
+        if not self._heartbeat_fresh() and self._last_hb_s is not None:
+            self._catch_up()  # a stall of ours is no link loss: read what is queued first
+        return self._heartbeat_fresh()
+
+    def _catch_up(self) -> None:
+        """Handle the datagrams that queued on the socket while this process did not run."""
+        if self._catching_up or self._transport is None:
+            return
+        self._catching_up = True
+        try:
+            self.poll()
+        finally:
+            self._catching_up = False
+
     def latest_state(self) -> VehicleState | None:
-        """Newest platform state (world z-up, FLU), or None before position+attitude."""
+        """Newest platform state (world z-up, FLU), or None before position+attitude.
+
+        After a stall of this process (nothing handled for 20 ms) the datagrams queued on
+        a UDP link are read first, so the state is the newest the autopilot sent."""
+        if self._clock() - self._last_rx_s > _CATCH_UP_AFTER_S:
+            self._catch_up()
         return self._state
 
     def status(self) -> AutopilotStatus:
@@ -730,7 +831,8 @@ class MavlinkAutopilot(AsyncDevice):
             stamp_s=self._last_hb_s if self._last_hb_s is not None else self._clock(),
             armed=self._armed, mode=self._mode, battery_v=self._battery_v,
             battery_remaining=self._battery_rem, link_ok=self._link_ok(),
-            status_text=self._status_text,
+            status_text=self._status_text, mode_name=self.mode_name(),
+            autopilot_decision=self._decision,
         )
 
     def health(self) -> DeviceHealth:
@@ -744,7 +846,37 @@ class MavlinkAutopilot(AsyncDevice):
 
     def mode_name(self) -> str:
         """The autopilot's own name of its current mode, e.g. 'AUTO.LOITER'."""
-        return mode_name(self.flavour, self._custom_mode)
+        return mode_name(self.detected_flavour or self.flavour, self._custom_mode)
+
+    @property
+    def detected_flavour(self) -> Flavour | None:
+        """The autopilot its HEARTBEAT names (None before one, or for another autopilot)."""
+        if self._heartbeat_autopilot is None:
+            return None
+        return _AUTOPILOT_FLAVOUR.get(self._heartbeat_autopilot)
+
+    @property
+    def flavour_problem(self) -> str:
+        """Why the autopilot is not the profile's flavour ('' when it is, or not known yet)."""
+        return self._flavour_problem
+
+    def link_report(self) -> dict[str, Any]:
+        """What has arrived from the autopilot so far (for the preflight's waiting line):
+        heartbeat, attitude, local position, GPS fix (fix_type, satellites) if streamed."""
+        return {
+            "heartbeat": self._last_hb_s is not None,
+            "heartbeat_autopilot": (None if self._heartbeat_autopilot is None
+                                    else _autopilot_name(self._heartbeat_autopilot)),
+            "attitude": self._att is not None,
+            "local_position": self._pos is not None,
+            "gps": self._gps,
+            "system_status": self._system_status,
+            "seen": sorted(self._seen),
+        }
+
+    def recent_texts(self) -> list[StatusText]:
+        """The last STATUSTEXTs and PX4 EVENTs received, oldest first."""
+        return list(self._recent_texts)
 
     @property
     def hover_thrust_normalised(self) -> float:
@@ -798,13 +930,16 @@ class MavlinkAutopilot(AsyncDevice):
         """Send one SET_ATTITUDE_TARGET (quaternion NED->FRD + normalised thrust).
 
         Also the offboard keep-alive. A non-finite setpoint is not sent (counted as
-        'bad_setpoint'), which lets the autopilot's setpoint-loss failsafe act.
+        'bad_setpoint'), which lets the autopilot's setpoint-loss failsafe act; neither is
+        one ArduPilot would read as a climb rate (GUID_OPTIONS bit 3 clear: counted as
+        'refused_setpoint'; set_mode(OFFBOARD) and the preflight refuse that autopilot).
         """
         self._require_open()
         if self.flavour is Flavour.ARDUPILOT:
             refusal = self._guid_options_refusal()
-            if refusal is not None:
-                raise UnsupportedCommandError(refusal)
+            if refusal is not None:  # counted, never raised from the control loop
+                self._errors.count("refused_setpoint", refusal)
+                return
         vals = (*setpoint.attitude_rad, *setpoint.body_rate_rad_s, setpoint.thrust_n)
         if not all(math.isfinite(v) for v in vals):
             self._errors.count("bad_setpoint", f"non-finite attitude setpoint {setpoint}")
@@ -888,7 +1023,9 @@ class MavlinkAutopilot(AsyncDevice):
     # ---- commands ---------------------------------------------------------------------
 
     async def _wait_link(self) -> None:
+        self._check_flavour()
         if self._link_ok():
+            self._check_flavour()
             return
         assert self._link_event is not None
         try:
@@ -898,6 +1035,11 @@ class MavlinkAutopilot(AsyncDevice):
                                 f"component {self.config.component_id}") from None
         if not self._link_ok():
             raise LinkLostError("autopilot link is down")
+        self._check_flavour()
+
+    def _check_flavour(self) -> None:
+        if self._flavour_problem:
+            raise FlavourMismatchError(f"{self.field_prefix}.flavour", self._flavour_problem)
 
     async def _command(self, name: str, command: int, params: tuple[float, ...]) -> None:
         """COMMAND_LONG with retries; returns on ACCEPTED, raises on refusal or timeout."""
@@ -905,6 +1047,7 @@ class MavlinkAutopilot(AsyncDevice):
         assert self._cmd_lock is not None
         cfg = self.config
         loop = asyncio.get_running_loop()
+        started = self._clock()
         async with self._cmd_lock:
             for attempt in range(cfg.command_retries + 1):
                 fut: asyncio.Future[tuple[int, int]] = loop.create_future()
@@ -927,9 +1070,18 @@ class MavlinkAutopilot(AsyncDevice):
                 names = mavlink.enums["MAV_RESULT"]
                 res_name = names[result].name if result in names else str(result)
                 self._errors.count("rejected", f"{name}: {res_name}")
-                raise CommandRejectedError(name, res_name)
+                reason = await self._refusal_reason(started)
+                raise CommandRejectedError(name, res_name, reason)
         raise CommandTimeoutError(f"{name}: no COMMAND_ACK after {cfg.command_retries + 1} "
                                   f"attempts of {cfg.command_timeout_s} s")
+
+    async def _refusal_reason(self, since_s: float) -> str:
+        """The autopilot's own words for a refusal: the STATUSTEXTs (ArduPilot 'PreArm: ...')
+        and EVENTs (PX4's arming checks) of severity WARNING or worse since ``since_s``."""
+        await asyncio.sleep(_REFUSAL_TEXT_GRACE_S)  # a text may trail the COMMAND_ACK
+        texts = [t.text for t in self._recent_texts
+                 if t.stamp_s >= since_s and t.severity <= _REASON_SEVERITY]
+        return "autopilot says: " + " | ".join(dict.fromkeys(texts)) if texts else ""
 
     async def _await_status(self, name: str, predicate: Callable[[], bool]) -> None:
         if predicate():
@@ -1033,9 +1185,20 @@ class MavlinkAutopilot(AsyncDevice):
                 if refusal is not None:
                     raise UnsupportedCommandError(refusal)
         req = encode_mode(self.flavour, mode, guided_nogps=self.config.ardupilot_guided_nogps)
-        await self._command(name, mavlink.MAV_CMD_DO_SET_MODE,
-                            (req.param1, req.param2, req.param3, 0, 0, 0, 0))
+        await self._requesting(req.custom_mode, self._command(
+            name, mavlink.MAV_CMD_DO_SET_MODE, (req.param1, req.param2, req.param3, 0, 0, 0, 0)))
         await self._await_status(name, lambda: self._custom_mode == req.custom_mode)
+
+    async def _requesting(self, custom_mode: int, command: Any) -> None:
+        """Run ``command`` (a mode request) with ``custom_mode`` as the mode the companion
+        asked for; a refused request leaves the previous one."""
+        previous = self._requested_mode
+        self._requested_mode = custom_mode
+        try:
+            await command
+        except BaseException:
+            self._requested_mode = previous
+            raise
 
     async def takeoff(self, altitude_m: float) -> None:
         """Take off to ``altitude_m`` above the take-off point [m] (vehicle must be armed).
@@ -1051,7 +1214,8 @@ class MavlinkAutopilot(AsyncDevice):
         nan = float("nan")
         if self.flavour is Flavour.PX4:
             await self.set_param("MIS_TAKEOFF_ALT", float(altitude_m))
-            await self._command("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF, (nan, 0, 0, nan, nan, nan, nan))
+            await self._requesting(_PX4_TAKEOFF, self._command(
+                "takeoff", mavlink.MAV_CMD_NAV_TAKEOFF, (nan, 0, 0, nan, nan, nan, nan)))
         else:
             await self._command("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF,
                                 (0, 0, 0, 0, 0, 0, float(altitude_m)))
@@ -1062,7 +1226,8 @@ class MavlinkAutopilot(AsyncDevice):
         await self._wait_link()
         nan = float("nan")
         params = (0, 0, 0, nan, nan, nan, nan) if self.flavour is Flavour.PX4 else (0, 0, 0, 0, 0, 0, 0)
-        await self._command("land", mavlink.MAV_CMD_NAV_LAND, params)
+        await self._requesting(encode_mode(self.flavour, FlightMode.LAND).custom_mode,
+                               self._command("land", mavlink.MAV_CMD_NAV_LAND, params))
         await self._await_status("land", lambda: self._mode is FlightMode.LAND or not self._armed)
 
 
@@ -1088,4 +1253,17 @@ _HANDLERS: dict[str, Callable[[MavlinkAutopilot, Any], None]] = {
     "COMMAND_ACK": MavlinkAutopilot._on_command_ack,
     "PARAM_VALUE": MavlinkAutopilot._on_param_value,
     "TIMESYNC": MavlinkAutopilot._on_timesync,
+    "EVENT": MavlinkAutopilot._on_event,
+    "GPS_RAW_INT": MavlinkAutopilot._on_gps_raw,
 }
+
+_PX4_TAKEOFF = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["TAKEOFF"])
+_PX4_LOITER = px4_custom_mode(PX4_MAIN["AUTO"], PX4_AUTO_SUB["LOITER"])
+
+
+def _autopilot_name(autopilot: int) -> str:
+    """'ArduPilot (MAV_AUTOPILOT_ARDUPILOTMEGA)' for a HEARTBEAT.autopilot value."""
+    names = mavlink.enums["MAV_AUTOPILOT"]
+    enum_name = names[autopilot].name if autopilot in names else f"MAV_AUTOPILOT {autopilot}"
+    label = {mavlink.MAV_AUTOPILOT_PX4: "PX4", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}
+    return f"{label[autopilot]} ({enum_name})" if autopilot in label else enum_name

@@ -12,6 +12,12 @@ ArduCopter (ArduCopter/mode.h ``Mode::Number``): STABILIZE 0, ACRO 1, ALT_HOLD 2
 GUIDED 4, LOITER 5, RTL 6, CIRCLE 7, LAND 9, DRIFT 11, SPORT 13, FLIP 14, AUTOTUNE 15,
 POSHOLD 16, BRAKE 17, THROW 18, AVOID_ADSB 19, GUIDED_NOGPS 20, SMART_RTL 21. custom_mode is
 the number itself; DO_SET_MODE param1 = 1, param2 = number.
+
+FlightMode.HOLD is a hold that does not depend on the pilot's sticks: PX4 AUTO.LOITER (a
+position hold), ArduCopter BRAKE (17: stops and holds position with no pilot input,
+ArduCopter/mode_brake.cpp). Not ArduCopter LOITER: its climb rate is the throttle stick,
+so without RC (throttle at its 1000 us minimum) it descends at up to PILOT_SPEED_DN.
+BRAKE needs a position estimate (as LOITER does); without one only LAND is stick-free.
 """
 
 from __future__ import annotations
@@ -87,7 +93,7 @@ def encode_mode(flavour: Flavour, mode: FlightMode, *, guided_nogps: bool = Fals
     if flavour is Flavour.ARDUPILOT:
         table = {
             FlightMode.MANUAL: ARDUCOPTER_MODES["STABILIZE"],
-            FlightMode.HOLD: ARDUCOPTER_MODES["LOITER"],
+            FlightMode.HOLD: ARDUCOPTER_MODES["BRAKE"],
             FlightMode.OFFBOARD: ARDUCOPTER_MODES["GUIDED_NOGPS" if guided_nogps else "GUIDED"],
             FlightMode.LAND: ARDUCOPTER_MODES["LAND"],
             FlightMode.RETURN: ARDUCOPTER_MODES["RTL"],
