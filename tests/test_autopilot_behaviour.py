@@ -264,7 +264,7 @@ def _profile(tmp_path: Path, port: int, flavour: str, preflight_timeout_s: float
     mission.write_text(base.replace("{type: preflight, timeout_s: 5}",
                                     f"{{type: preflight, timeout_s: {preflight_timeout_s}}}"))
     text = (f"include: [{CONFIG_DIR / 'app' / 'sim-wire.yaml'}]\n"
-            f"app: {{mission: {mission}, log_dir: {tmp_path / 'runs'}}}\n"
+            f"app: {{mission: {mission}, log_dir: {tmp_path / 'runs'}, stop_retract_s: 0.2}}\n"
             f"devices: {{autopilot: {json.dumps(ap)}}}\n")
     path = tmp_path / "profile.yaml"
     path.write_text(text)
@@ -310,6 +310,7 @@ def test_check_refuses_guid_options_without_thrust_and_a_wrong_cell_count(
     assert "checks failed: nothing would be armed" in captured.err
 
 
+@pytest.mark.slow  # the whole app in real time (tens of seconds on a loaded two-core machine)
 def test_run_with_the_wrong_flavour_aborts_before_takeoff(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with EmulatorThread(flavour="ardupilot") as et:
