@@ -112,7 +112,8 @@ def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], flo
     from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
 
     rate = device.telemetry_rate_hz
-    rates = {"ATTITUDE": rate, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": rate, "SYS_STATUS": 2.0}
+    rates = {"ATTITUDE": rate, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": rate, "SYS_STATUS": 2.0,
+             "GPS_RAW_INT": 1.0}  # the GPS fix the preflight reports while it waits for the EKF
     config = MavlinkConfig(
         url=device.url,
         flavour=device.flavour,

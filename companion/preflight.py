@@ -108,7 +108,7 @@ def _waiting_for(devices: DeviceSet) -> list[str]:
             gps_text = ("no GPS_RAW_INT" if gps is None else
                         f"GPS fix type {gps[0]}, {gps[1]} satellites")
             missing.append("local position (LOCAL_POSITION_NED; ArduPilot sends it once its EKF "
-                           f"has an origin: GPS/EKF not ready, {gps_text})")
+                           f"has an origin, PX4 once its position is valid: GPS/EKF not ready, {gps_text})")
     else:
         if not ap.status().link_ok:
             missing.append("the autopilot link")
