@@ -115,5 +115,5 @@ def test_the_preflight_check_passes_on_the_simulated_devices(capsys: pytest.Capt
     (the tare needs force samples), every row ok, exit 0."""
     assert main(["check", "--profile", str(CONFIG_DIR / "app" / "sim.yaml")]) == 0
     out = capsys.readouterr().out
-    assert out.count("[ok]") == 3 and "[FAIL]" not in out
+    assert out.count("[ok]") == 4 and "[FAIL]" not in out  # link, servos, force sensor, tare
     assert "tared" in out

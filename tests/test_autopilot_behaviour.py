@@ -310,7 +310,6 @@ def test_check_refuses_guid_options_without_thrust_and_a_wrong_cell_count(
     assert "checks failed: nothing would be armed" in captured.err
 
 
-@pytest.mark.slow  # the whole app in real time (tens of seconds on a loaded two-core machine)
 def test_run_with_the_wrong_flavour_aborts_before_takeoff(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with EmulatorThread(flavour="ardupilot") as et:
