@@ -281,6 +281,7 @@ class VehicleEmulator:
         self.last_setpoint_normalised = float("nan")
         self.last_mocap: Any = None
         self.sent_events: list[tuple[int, str]] = []  # (EVENT id, the text it stands for)
+        self.commands_received: dict[int, int] = {}  # MAV_CMD -> how many came
 
     # ---- lifecycle ----------------------------------------------------------------------
 
@@ -617,6 +618,7 @@ class VehicleEmulator:
 
     def _handle(self, m: Any, t: str) -> None:
         if t in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(m):
+            self.commands_received[int(m.command)] = self.commands_received.get(int(m.command), 0) + 1
             result = self._command(m if t == "COMMAND_LONG" else _CommandIntAsLong(m))
             self._mav.send(self._mav.command_ack_encode(
                 m.command, int(result), 0, 0, m.get_srcSystem(), m.get_srcComponent()))

@@ -15,9 +15,10 @@ import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from companion.app_profile import CONFIG_DIR
 from companion.cli import EXIT_ABORTED_BEFORE_TAKEOFF, main
@@ -30,7 +31,10 @@ from companion.drivers.base import (
 )
 from companion.drivers.mavlink import MavlinkAutopilot, MavlinkConfig
 from companion.drivers.mavlink.modes import decode_mode, encode_mode
+from companion.mission import load_mission
+from companion.mission_runner import MissionRunner
 from companion.safety import Fault, HealthSample, PlatformAction, SafetySupervisor
+from companion.scheduler import RealClock
 from companion.sim.quadrotor import QuadrotorParams, QuadrotorPlant
 from companion.sim.vehicle_emulator import VehicleEmulator
 
@@ -194,7 +198,7 @@ async def _stream(ap: MavlinkAutopilot, stop: asyncio.Event, thrust_n: float) ->
 
 def test_the_autopilots_own_mode_change_is_reported_and_never_countermanded() -> None:
     async def go() -> None:
-        async with rig("px4") as (_emu, ap):
+        async with rig("px4") as (emu, ap):
             await wait_for(lambda: ap.status().link_ok and ap.latest_state() is not None, 5.0, "link")
             stop = asyncio.Event()
             task = asyncio.create_task(_stream(ap, stop, 0.3 * WEIGHT_N))
@@ -214,6 +218,19 @@ def test_the_autopilots_own_mode_change_is_reported_and_never_countermanded() ->
             reactions = sup.check(_health(st.armed, st.mode, st.autopilot_decision, commanding=False))
             assert [r.fault for r in reactions] == [Fault.PILOT_TAKEOVER]
             assert reactions[0].platform is PlatformAction.PILOT and reactions[0].stop_platform
+            # the mission's safe sequence (on_stop: land, no reaction yet) sends nothing over it
+            events: list[tuple[str, str]] = []
+            runner = MissionRunner(load_mission("fault-matrix"), ap, cast(Any, None), cast(Any, None),
+                                   RealClock(), cast(Any, None), lambda k, t: events.append((k, t)),
+                                   (0.0, 0.0, 0.0), on_stop="land")
+            mode_commands = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_NAV_LAND)
+            before = [emu.commands_received.get(c, 0) for c in mode_commands]
+            await runner._safe_platform()
+            assert await runner._command_mode(FlightMode.LAND, time.monotonic() + 1.0)
+            await asyncio.sleep(0.3)
+            assert [emu.commands_received.get(c, 0) for c in mode_commands] == before
+            assert emu.fc.mode.name == "HOLD" and emu.fc.armed
+            assert ("safe", f"platform left to the autopilot: {st.autopilot_decision}") in events
     run(go())
 
 
