@@ -60,6 +60,10 @@ class MavlinkDevice(Strict):
     battery_cells: int | None = _f(
         None, unit="cells", ge=1, le=14,
         doc="preflight: the pack's cell count (PX4 BAT1_N_CELLS, and the voltage per cell); null = no check")
+    log_download_url: str | None = Field(
+        default=None, description="after the flight, the autopilot's newest log is downloaded with MAVSDK "
+                                  "over this MAVLink endpoint (e.g. udpout://127.0.0.1:14551, a second "
+                                  "mavlink-router endpoint) next to flight.mcap; null = not downloaded")
     set_parameters: bool = Field(
         default=False, description="preflight may set GUID_OPTIONS bit 3, the offboard-loss timeout and "
                            "BAT1_N_CELLS on the autopilot to what this profile says")

@@ -284,6 +284,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         if name in ("arm", "platform", "physics"):
             print(f"loop {name:9s} lateness p99 {t['lateness_p99_us']:8.1f} us  overruns {t['overruns']}")
     print(f"log: {summary['log']}  summary: {Path(summary['log']).parent / 'summary.json'}")
+    _fetch_autopilot_log(profile, summary)
     if summary.get("aborted_before_takeoff"):
         # nothing was armed (or it never left the ground): say so, and exit 3, which the
         # systemd unit does not restart (RestartPreventExitStatus=3)
@@ -294,6 +295,35 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
     # onboard, an aborted mission has ended in its safe sequence: that is not a failure for
     # systemd to restart (Restart=on-failure), which would start a new flight
     return 0
+
+
+def _fetch_autopilot_log(profile: object, summary: dict[str, object]) -> None:
+    """After a flight that armed: the autopilot's own log next to flight.mcap (MAVSDK
+    LogFiles, ``devices.autopilot.log_download_url``); noted in summary.json."""
+    import asyncio
+    import json
+
+    from companion.app_profile import AppProfile, MavlinkDevice
+    from companion.autopilot_log import AutopilotLogError, download_newest_log
+
+    assert isinstance(profile, AppProfile)
+    dev = profile.devices.autopilot
+    phases = summary.get("phases_completed")
+    if not isinstance(dev, MavlinkDevice) or dev.log_download_url is None or not (
+            isinstance(phases, list) and "arm" in phases):
+        return
+    out_dir = Path(str(summary["log"])).parent
+    try:
+        path = asyncio.run(download_newest_log(dev.log_download_url, out_dir))
+        summary["autopilot_log"] = str(path)
+        print(f"autopilot log: {path}")
+    except AutopilotLogError as err:
+        summary["autopilot_log"] = None
+        print(f"companion: warning: autopilot log not downloaded: {err}", file=sys.stderr)
+    try:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    except OSError as err:
+        print(f"companion: warning: summary.json not updated: {err}", file=sys.stderr)
 
 
 def run_check(profile_path: Path) -> int:

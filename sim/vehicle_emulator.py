@@ -33,6 +33,9 @@ and neither autopilot arms: "PreArm: Need Position Estimate"), GPS without a fix
 (arming, mode) come as STATUSTEXT from ArduCopter and as EVENT messages from PX4 (its
 arming checks report through events), with the DENIED COMMAND_ACK. ArduCopter HOLD is
 requested as BRAKE (17) or LOITER (5) and the heartbeat shows the number asked for.
+Its own flight log (a CSV of time, mode, armed and the true pose at 10 Hz, one log per
+arming) is served over the MAVLink log protocol: LOG_REQUEST_LIST -> LOG_ENTRY,
+LOG_REQUEST_DATA -> LOG_DATA (90-byte chunks), LOG_REQUEST_END.
 
 Time: ``step(dt_s)`` advances simulation time (physics at ``physics_hz``) and sends what is
 due; with ``realtime=True`` ``start()`` also runs a task calling it against the wall clock.
@@ -282,6 +285,9 @@ class VehicleEmulator:
         self.last_mocap: Any = None
         self.sent_events: list[tuple[int, str]] = []  # (EVENT id, the text it stands for)
         self.commands_received: dict[int, int] = {}  # MAV_CMD -> how many came
+        self.flight_logs: list[bytearray] = []  # the emulator's own logs, one per arming
+        self._log_next = 0.0
+        self._was_armed = False
 
     # ---- lifecycle ----------------------------------------------------------------------
 
@@ -403,8 +409,26 @@ class VehicleEmulator:
         """The estimator has its origin (``ekf_origin_delay_s`` after start)."""
         return self.sim_time_s >= self.ekf_origin_delay_s
 
+    def _record_log(self) -> None:
+        """Append to the flight log at 10 Hz while armed (a new log at each arming)."""
+        fc = self.fc
+        if fc.armed and not self._was_armed:
+            self.flight_logs.append(bytearray(b"t_s,mode,armed,x_m,y_m,z_m,roll_rad,pitch_rad,yaw_rad\n"))
+            self._log_next = 0.0
+        self._was_armed = fc.armed
+        t = self.sim_time_s
+        if not self.flight_logs or t < self._log_next or not (fc.armed or self._log_next > 0.0):
+            return
+        self._log_next = t + 0.1
+        p, a = self.plant.position_m, self.plant.attitude_rad
+        self.flight_logs[-1] += (f"{t:.3f},{fc.mode.name},{int(fc.armed)},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f},"
+                                 f"{a[0]:.4f},{a[1]:.4f},{a[2]:.4f}\n").encode()
+        if not fc.armed:
+            self._log_next = 0.0  # the disarm line closes the log
+
     def _emit_due(self) -> None:
         self._refresh_signing_clock()
+        self._record_log()
         t = self.sim_time_s
         for severity, text in self.fc.events:
             self._report(severity, text)
@@ -634,6 +658,14 @@ class VehicleEmulator:
         elif t == "PARAM_REQUEST_LIST" and self._for_us(m):
             for name in self.params:
                 self._send_param(name)
+        elif t == "LOG_REQUEST_LIST" and self._for_us(m):
+            n = len(self.flight_logs)
+            for log_id in range(max(1, int(m.start)), min(n, int(m.end)) + 1):
+                self._mav.send(self._mav.log_entry_encode(log_id, n, n, 0, len(self.flight_logs[log_id - 1])))
+            if n == 0:
+                self._mav.send(self._mav.log_entry_encode(0, 0, 0, 0, 0))
+        elif t == "LOG_REQUEST_DATA" and self._for_us(m):
+            self._send_log_data(int(m.id), int(m.ofs), int(m.count))
         elif t in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
             self.last_mocap = m
         elif t == "PARAM_SET" and self._for_us(m):
@@ -641,6 +673,20 @@ class VehicleEmulator:
             if name in self.params:
                 self.params[name] = (float(m.param_value), self.params[name][1])
                 self._send_param(name)
+
+    def _send_log_data(self, log_id: int, ofs: int, count: int) -> None:
+        """LOG_DATA for bytes [ofs, ofs + count) of a log, 90 bytes a message (count 0 at
+        or past its end, as the protocol ends a log)."""
+        if not 1 <= log_id <= len(self.flight_logs):
+            return
+        data = bytes(self.flight_logs[log_id - 1])
+        end = min(len(data), ofs + count)
+        if ofs >= len(data):
+            self._mav.send(self._mav.log_data_encode(log_id, ofs, 0, bytes(90)))
+            return
+        for start in range(ofs, end, 90):
+            chunk = data[start:min(start + 90, end)]
+            self._mav.send(self._mav.log_data_encode(log_id, start, len(chunk), chunk.ljust(90, b"\x00")))
 
     def _send_param(self, name: str) -> None:
         if name not in self.params:

@@ -111,3 +111,29 @@ def test_mavsdk_flies_the_emulator(flavour: str) -> None:
         assert out["takeoff_alt_param"] == pytest.approx(1.0)
     assert out["in_air"] is True and 0.8 < out["height_m"] < 1.6
     assert out["landed_height_m"] < 0.1 and out["mode_after"] == "LAND"
+
+
+def test_the_autopilots_flight_log_is_downloaded_with_mavsdk(tmp_path: Any) -> None:
+    """The non-real-time job after landing: MAVSDK's LogFiles plugin lists the emulator's
+    logs and downloads the newest, byte for byte (companion.autopilot_log)."""
+    from companion.autopilot_log import download_newest_log
+
+    async def go() -> tuple[Any, bytes, int]:
+        emu = VehicleEmulator(QuadrotorPlant(QuadrotorParams()), flavour="px4", realtime=True)
+        await emu.start()
+        try:
+            for _ in range(2):  # two armings: two logs, the second is the newest
+                emu.fc.arm()
+                await asyncio.sleep(0.6)
+                emu.fc.disarm()
+                await asyncio.sleep(0.2)
+            path = await download_newest_log(f"udpout://127.0.0.1:{emu.address[1]}", tmp_path, 30.0)
+            return path, bytes(emu.flight_logs[-1]), len(emu.flight_logs)
+        finally:
+            await emu.stop()
+
+    path, expected, logs = asyncio.run(asyncio.wait_for(go(), 90.0))
+    assert logs == 2 and path.name == "autopilot-2.log"
+    lines = expected.decode().splitlines()
+    assert lines[0].startswith("t_s,mode,armed") and len(lines) >= 4 and lines[-1].split(",")[2] == "0"
+    assert path.read_bytes() == expected
