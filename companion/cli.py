@@ -24,6 +24,7 @@ EXIT_USAGE = 2
 FLIGHT_MARKERS = ("flight.mcap", "summary.json")  # a folder holding these holds a flight
 STUDY_MARKERS = ("metrics.json",)
 FAULTS_MARKERS = ("faults.json",)
+EXIT_ABORTED_BEFORE_TAKEOFF = 3  # the mission stopped before takeoff (preflight, arming refused)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -345,6 +346,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         "phases_completed",
         "mission_complete",
         "aborted_reason",
+        "aborted_before_takeoff",
         "force_error_rms_n",
         "true_force_error_rms_n",
         "force_peak_n",
@@ -357,6 +359,12 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         if name in ("arm", "platform", "physics"):
             print(f"loop {name:9s} lateness p99 {t['lateness_p99_us']:8.1f} us  overruns {t['overruns']}")
     print(f"log: {summary['log']}  summary: {Path(summary['log']).parent / 'summary.json'}")
+    _fetch_autopilot_log(profile, summary)
+    if summary.get("aborted_before_takeoff"):
+        # nothing was armed (or it never left the ground): say so, and exit 3, which the
+        # systemd unit does not restart (RestartPreventExitStatus=3)
+        print(f"companion: aborted before takeoff: {summary['aborted_reason']}", file=sys.stderr)
+        return EXIT_ABORTED_BEFORE_TAKEOFF
     if sim:
         return 0 if summary["mission_complete"] or summary["aborted_reason"] == "stopped" else 1
     # onboard, an aborted mission has ended in its safe sequence: that is not a failure for
@@ -364,25 +372,58 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
     return 0
 
 
+def _fetch_autopilot_log(profile: object, summary: dict[str, object]) -> None:
+    """After a flight that armed: the autopilot's own log next to flight.mcap (MAVSDK
+    LogFiles, ``devices.autopilot.log_download_url``); noted in summary.json."""
+    import asyncio
+    import json
+
+    from companion.profiles.app_profile import AppProfile, MavlinkDevice
+    from companion.runtime.autopilot_log import AutopilotLogError, download_newest_log
+
+    assert isinstance(profile, AppProfile)
+    dev = profile.devices.autopilot
+    phases = summary.get("phases_completed")
+    if not isinstance(dev, MavlinkDevice) or dev.log_download_url is None or not (
+            isinstance(phases, list) and "arm" in phases):
+        return
+    out_dir = Path(str(summary["log"])).parent
+    try:
+        path = asyncio.run(download_newest_log(dev.log_download_url, out_dir))
+        summary["autopilot_log"] = str(path)
+        print(f"autopilot log: {path}")
+    except AutopilotLogError as err:
+        summary["autopilot_log"] = None
+        print(f"companion: warning: autopilot log not downloaded: {err}", file=sys.stderr)
+    try:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    except OSError as err:
+        print(f"companion: warning: summary.json not updated: {err}", file=sys.stderr)
+
+
 def run_check(profile_path: Path) -> int:
-    """Preflight report: profile valid, autopilot link and mode, servos, force sensor."""
+    """Preflight report, one line per check (companion.runtime.preflight, as the mission runs it,
+    waiting up to the mission's preflight timeout), then the force sensor's tare; exit 1 on
+    any failure."""
     import asyncio
     import contextlib
 
     from companion.mission.phases import load_mission
     from companion.profiles.app_profile import load_app_profile
     from companion.runtime.devices import build_devices
+    from companion.runtime.preflight import Check, run_preflight
+    from companion.runtime.scheduler import RealClock
 
     try:
         profile = load_app_profile(profile_path)
-        load_mission(profile.app.mission, profile, str(profile_path))
+        mission = load_mission(profile.app.mission, profile, str(profile_path))
     except ProfileError as err:
         return _fail(err.problems)
     print(f"profile {profile_path}: valid")
+    timeout = next((p.timeout_s for p in mission.phases if p.type == "preflight"), 30.0)
 
-    async def check() -> list[tuple[str, bool, str]]:
+    async def check() -> list[Check]:
         devices = build_devices(profile)
-        rows: list[tuple[str, bool, str]] = []
         for start in devices.start:
             await start()
         step = devices.physics_step
@@ -395,52 +436,24 @@ def run_check(profile_path: Path) -> int:
 
         stepper = asyncio.create_task(step_world()) if step is not None else None
         try:
-            failed: dict[str, str] = {}  # a device that cannot be opened is a failed row
+            checks: list[Check] = []
             for label, dev in (("autopilot link", devices.autopilot), ("servos", devices.joints),
                                ("force sensor", devices.force_sensor)):
                 try:
                     await dev.open()
-                except Exception as err:  # any driver error (no can0, port taken): reported
-                    failed[label] = f"cannot open: {err}"
-            await asyncio.sleep(3.0)
-            st = devices.autopilot.status()
-            if "autopilot link" in failed:
-                rows.append(("autopilot link", False, failed["autopilot link"]))
-            else:
-                rows.append(
-                    (
-                        "autopilot link",
-                        st.link_ok and devices.autopilot.latest_state() is not None,
-                        f"mode {st.mode.value}, armed {st.armed}, {devices.description['autopilot']}",
-                    )
-                )
-            js = devices.joints.latest()
-            ok = js is not None and not any(js.error_code)
-            limits = profile.vehicle.arm.torque_limit_nm
-            detail = failed.get("servos") or (
-                "no reply"
-                if js is None
-                else (
-                    f"q {tuple(round(v, 3) for v in js.position_rad)} rad, T {js.temperature_c} C, "
-                    f"errors {js.error_code}, torque limits {limits} N m"
-                )
-            )
-            rows.append(("servos", ok and "servos" not in failed, detail))
-            if "force sensor" in failed:
-                rows.append(("force sensor", False, failed["force sensor"]))
-            else:
+                except Exception as err:  # any driver error (no can0, port taken): a failed row
+                    checks.append(Check(label, False, f"cannot open: {err}"))
+            if checks:
+                return checks
+            result = await run_preflight(devices, profile, RealClock(), timeout_s=timeout,
+                                         report=lambda text: print(f"  ... {text}", flush=True))
+            checks = list(result.checks)
+            if devices.force_sensor.latest() is not None:
                 try:
                     await devices.force_sensor.tare()
-                    fs = devices.force_sensor.latest()
-                    rows.append(
-                        (
-                            "force sensor",
-                            fs is not None,
-                            f"streaming, tared, reads {fs.force_n if fs else None} N",
-                        )
-                    )
+                    checks.append(Check("force sensor tare", True, "tared"))
                 except Exception as err:  # any driver error is a failed check, reported
-                    rows.append(("force sensor", False, f"tare failed: {err}"))
+                    checks.append(Check("force sensor tare", False, f"tare failed: {err}"))
         finally:
             if stepper is not None:
                 stepper.cancel()
@@ -449,12 +462,16 @@ def run_check(profile_path: Path) -> int:
                     await dev.close()
             for stop in devices.stop:
                 await stop()
-        return rows
+        return checks
 
-    rows = asyncio.run(check())
-    for name, ok, detail in rows:
-        print(f"  [{'ok' if ok else 'FAIL'}] {name:15s} {detail}")
-    return 0 if all(ok for _, ok, _ in rows) else 1
+    checks = asyncio.run(check())
+    for c in checks:
+        print(f"  {c.line()}")
+    failed = [c for c in checks if not c.ok]
+    if failed:
+        print(f"companion check: {len(failed)} of {len(checks)} checks failed: nothing would be armed",
+              file=sys.stderr)
+    return 0 if not failed else 1
 
 
 if __name__ == "__main__":

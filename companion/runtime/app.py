@@ -48,7 +48,7 @@ from companion.runtime.arm_loop import ArmDevices, ArmLoop
 from companion.runtime.devices import DeviceSet, build_devices
 from companion.runtime.lockstep import SimLockstep
 from companion.runtime.platform_loop import LoopExchange, LoopWatchdog, PlatformLoop, RotorOutput
-from companion.runtime.preflight import preflight_problems
+from companion.runtime.preflight import run_preflight
 from companion.runtime.scheduler import (
     FixedRateLoop,
     LoopTiming,
@@ -120,7 +120,7 @@ class App:
             profile.app.on_stop,
             profile.app.stop_release_s,
             profile.app.stop_retract_s,
-            lambda: preflight_problems(d.autopilot, d.joints, d.force_sensor, self.clock),
+            self._preflight,
         )
         self.supervisor = SafetySupervisor(
             profile.safety, _servo_temperature_limits(profile), profile.app.on_stop)
@@ -174,6 +174,13 @@ class App:
         self.after_physics_tick: list[Callable[[float], None]] = []
         self._stop = asyncio.Event()
         self.result: MissionResult | None = None
+
+    async def _preflight(self) -> list[str]:
+        """The preflight checks (companion.runtime.preflight), waiting up to the phase's timeout."""
+        timeout = next((p.timeout_s for p in self.mission.phases if p.type == "preflight"), 30.0)
+        result = await run_preflight(self.devices, self.profile, self.clock, timeout_s=timeout,
+                                     report=lambda text: self._event("preflight", text))
+        return result.problems
 
     @property
     def ready_sent(self) -> bool:
@@ -305,6 +312,8 @@ class App:
                 self._event("fault", f"control loop failed: {loops.exception()!r}")
                 await self._without_loops(mission)
             self.result = mission.result() if mission.done() and not mission.cancelled() else MissionResult()
+            if self._loops_failed and self.result.aborted_reason in ("", "stopped"):
+                self.result.aborted_reason = f"control loop failed: {loops.exception()!r}"
         finally:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -382,6 +391,9 @@ class App:
             "phases_completed": result.phases_completed,
             "mission_complete": result.mission_complete,
             "aborted_reason": result.aborted_reason,
+            # the mission stopped before its arm phase completed: nothing was flown
+            "aborted_before_takeoff": bool(result.aborted_reason) and result.aborted_reason != "stopped"
+            and "arm" not in result.phases_completed,
             "force_error_rms_n": st.rms(),
             "force_error_peak_n": st.peak if st.n else None,
             "force_peak_n": self.arm.force_peak_n,

@@ -291,6 +291,7 @@ class ArmLoop:
             joint_error_code=js.error_code,
             joint_temperature_c=js.temperature_c,
             arm_missed_periods=self._missed_in_a_row,
+            autopilot_decision=status.autopilot_decision,
         )
 
     def _apply(self, t: float, reaction: Reaction, js: JointSample | None) -> None:
