@@ -354,8 +354,17 @@ def run_check(profile_path: Path) -> int:
 
         async def step_world() -> None:  # simulated devices answer only while the world runs
             assert step is not None
+            import time
+
+            behind = 0.0  # the world keeps up with the wall clock (up to 50 ms at a time)
+            last = time.monotonic()
             while True:
-                step(0.002)
+                now = time.monotonic()
+                behind = min(behind + now - last, 0.05)
+                last = now
+                while behind >= 0.002:
+                    step(0.002)
+                    behind -= 0.002
                 await asyncio.sleep(0.002)
 
         stepper = asyncio.create_task(step_world()) if step is not None else None
