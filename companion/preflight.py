@@ -93,7 +93,7 @@ def _is_mavlink(autopilot: Any) -> bool:
 
 def _waiting_for(devices: DeviceSet) -> list[str]:
     """What has not arrived yet, in words."""
-    ap = devices.autopilot
+    ap: Any = devices.autopilot  # a MAVLink driver has more to say than the protocol
     missing: list[str] = []
     if _is_mavlink(ap):
         rep = ap.link_report()
@@ -236,7 +236,7 @@ async def run_preflight(devices: DeviceSet, profile: AppProfile, clock: Clock, *
     missing = await wait_for_devices(devices, clock, timeout_s, report)
     result = PreflightResult(waited_s=clock.now() - t0)
     checks = result.checks
-    ap = devices.autopilot
+    ap: Any = devices.autopilot  # a MAVLink driver has more to say than the protocol
     st = ap.status()
     mavlink_ap = _is_mavlink(ap)
     problem = getattr(ap, "flavour_problem", "") if mavlink_ap else ""
