@@ -61,6 +61,12 @@ class ServoCfg(Strict):
     direction: Literal[1, -1] = 1
     zero_offset_rad: float = _f(0.0, unit="rad", ge=-3.2, le=3.2)
     max_temperature_c: float = _f(80.0, unit="degC", gt=0.0, le=150.0)
+    temperature_offset_c: float | None = _f(
+        None, unit="degC", ge=0.0, le=100.0,
+        doc="reply byte 6 = degC + this (null: the model's, 40 for the shipped models)")
+    max_speed_rad_s: float | None = _f(
+        None, unit="rad/s", gt=0.0, le=50.0,
+        doc="fastest the joint really turns; faster replies are not believed (null: the model's range)")
 
 
 class CanJointsDevice(Strict):
@@ -79,6 +85,8 @@ class CanForceDevice(Strict):
     channel: str = "can0"
     bitrate: int = _f(1_000_000, unit="bit/s", ge=10_000, le=1_000_000)
     dbc: str = Field("config/can/robotous_rft.dbc", description="DBC file of the sensor's frames")
+    rate_hz: float = _f(200.0, unit="Hz", gt=0.0, le=2000.0,
+                        doc="the sensor's output rate (RFT default 200 Hz); faster readings are not believed")
 
 
 AutopilotDevice = Annotated[SimDevice | MavlinkDevice, Field(discriminator="backend")]
@@ -127,6 +135,8 @@ class SafetyReactions(Strict):
     loop_overrun: PlatformChoice = "on_stop"
     battery_low: PlatformChoice = "land"
     geofence: PlatformChoice = "hold"
+    joint_implausible: PlatformChoice = "on_stop"
+    force_implausible: PlatformChoice = "on_stop"
 
 
 class GeofenceCfg(Strict):
@@ -168,6 +178,11 @@ class SafetyCfg(Strict):
     overrun_streak: int = _f(5, unit="periods", ge=1, le=10_000, doc="arm periods missed in a row")
     battery_min_v: float = _f(14.0, unit="V", ge=0.0, le=100.0, doc="0 = no check")
     battery_low_s: float = _f(0.5, unit="s", ge=0.0, le=60.0, doc="below battery_min_v this long")
+    implausible_count: int = _f(
+        5, unit="samples", ge=1, le=10_000,
+        doc="this many samples a driver did not believe within implausible_window_s: a fault")
+    implausible_window_s: float = _f(0.1, unit="s", gt=0.0, le=60.0,
+                                     doc="window of implausible_count (a leaky count)")
     geofence: GeofenceCfg = GeofenceCfg()
     reactions: SafetyReactions = SafetyReactions()
 

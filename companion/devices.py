@@ -129,7 +129,7 @@ def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], flo
 
 
 def _joint_configs(device: CanJointsDevice) -> list[Any]:
-    from companion.drivers.can.mit_codec import MIT_PRESETS, MitJointConfig
+    from companion.drivers.can.mit_codec import MIT_PRESETS, MIT_TEMPERATURE_OFFSET_C, MitJointConfig
 
     return [
         MitJointConfig(
@@ -138,6 +138,9 @@ def _joint_configs(device: CanJointsDevice) -> list[Any]:
             direction=s.direction,
             zero_offset_rad=s.zero_offset_rad,
             max_temperature_c=s.max_temperature_c,
+            temperature_offset_c=(MIT_TEMPERATURE_OFFSET_C[s.model] if s.temperature_offset_c is None
+                                  else s.temperature_offset_c),
+            max_speed_rad_s=s.max_speed_rad_s,
         )
         for s in device.servos
     ]
@@ -274,6 +277,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
             CanBusConfig(d.force_sensor.interface, d.force_sensor.channel, d.force_sensor.bitrate),
             _dbc_path(d.force_sensor.dbc),
             "devices.force_sensor",
+            rate_hz=d.force_sensor.rate_hz,
         )
         description["force_sensor"] = f"CAN {d.force_sensor.interface}:{d.force_sensor.channel}"
 

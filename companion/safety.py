@@ -29,6 +29,12 @@ Rules (thresholds from ``safety:`` in the app profile, :class:`SafetyCfg`):
 * ``loop_overrun``: the arm loop missed ``overrun_streak`` periods in a row (one stall, or
   consecutive ticks each overrunning); the platform to the autopilot (the loops that fly
   it are late);
+* ``joint_implausible`` / ``force_implausible``: the servo / force-sensor driver did not
+  believe ``implausible_count`` samples within ``implausible_window_s`` (a leaky count of
+  ``HealthSample.joint_implausible`` / ``force_implausible``: replies a joint cannot have
+  sent, readings faster or steeper than the sensor, strangers' frames on the devices' IDs)
+  -> force to zero, retract (the force reading no longer used after ``force_implausible``);
+  the drivers keep the last believed sample, so one forged frame is only counted;
 * ``battery_low``: below ``battery_min_v`` for ``battery_low_s``;
 * ``geofence``: the measured position outside the configured box.
 
@@ -68,6 +74,8 @@ class Fault(enum.Enum):
     LOOP_OVERRUN = "loop_overrun"
     BATTERY_LOW = "battery_low"
     GEOFENCE = "geofence"
+    JOINT_IMPLAUSIBLE = "joint_implausible"
+    FORCE_IMPLAUSIBLE = "force_implausible"
 
 
 HANDED_OVER = frozenset({"link_loss", "pilot_takeover", "servo", "loop_overrun"})
@@ -146,6 +154,8 @@ class HealthSample:
     each device's clock. ``commanding_platform``: the companion sends platform setpoints.
     ``arm_active``: the servos are in torque mode under the arm loop.
     ``arm_missed_periods``: arm periods missed by the latest run of overrunning ticks.
+    ``joint_implausible`` / ``force_implausible``: the joints' / force sensor's
+    ``DeviceHealth.implausible`` (samples the driver did not believe so far, cumulative).
     """
 
     t_s: float
@@ -163,6 +173,8 @@ class HealthSample:
     joint_error_code: Sequence[int]
     joint_temperature_c: Sequence[float]
     arm_missed_periods: int
+    joint_implausible: int = 0
+    force_implausible: int = 0
 
 
 @dataclass
@@ -178,6 +190,9 @@ class _Streams:
     offboard_seen: bool = False
     battery_low_since: float = math.nan
     arm_active_since: float = math.nan
+    # leaky counts of implausible samples: (level, last cumulative count, last time)
+    joint_implausible: list[float] = field(default_factory=lambda: [0.0, 0.0, math.nan])
+    force_implausible: list[float] = field(default_factory=lambda: [0.0, 0.0, math.nan])
     reported: set[tuple[Fault, int | None]] = field(default_factory=set)
 
 
@@ -233,6 +248,10 @@ class SafetySupervisor:
                 self._overrun(h),
                 self._battery(h),
                 self._geofence(h),
+                self._implausible(h, Fault.JOINT_IMPLAUSIBLE, "servo replies", h.joint_implausible,
+                                  self._s.joint_implausible),
+                self._implausible(h, Fault.FORCE_IMPLAUSIBLE, "force-sensor readings/frames",
+                                  h.force_implausible, self._s.force_implausible),
             )
             if r is not None
         ]
@@ -351,6 +370,27 @@ class SafetySupervisor:
             return self._new(h.t_s, Fault.BATTERY_LOW,
                              f"battery {h.battery_v:.2f} V below {cfg.battery_min_v:g} V "
                              f"for {cfg.battery_low_s:g} s")
+        return None
+
+    def _implausible(self, h: HealthSample, fault: Fault, what: str, count: int,
+                     state: list[float]) -> Reaction | None:
+        """A leaky count: each newly counted implausible sample adds 1, the level drains at
+        ``implausible_count / implausible_window_s`` per second; at ``implausible_count``
+        it is a fault (a burst of that many, or a sustained rate above it)."""
+        cfg = self.cfg
+        level, last_count, last_t = state
+        if not math.isnan(last_t):
+            level = max(0.0, level - (h.t_s - last_t) * cfg.implausible_count / cfg.implausible_window_s)
+        new = count - last_count
+        if new > 0:
+            level += new
+        state[0], state[1], state[2] = level, float(count), h.t_s
+        if new > 0 and level >= cfg.implausible_count:
+            return self._new(
+                h.t_s, fault,
+                f"{what} not believed: {count} so far, {level:.0f} within about "
+                f"{cfg.implausible_window_s:g} s (limit {cfg.implausible_count})",
+                force_valid=fault is not Fault.FORCE_IMPLAUSIBLE)
         return None
 
     def _geofence(self, h: HealthSample) -> Reaction | None:

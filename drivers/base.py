@@ -81,6 +81,11 @@ class DeviceHealth:
 
     ``last_sample_age_s`` is ``inf`` before the first sample. ``error_counts`` counts per
     kind (``"decode"``, ``"sequence"``, ``"timeout"``, ``"device_error"``, ...).
+    ``implausible``: how many received samples or frames the driver did not believe so far
+    (physically impossible since the last believed sample, faster than the device sends,
+    or frames on the device's IDs that are no proper sample); each is also in
+    ``error_counts`` under its own kind. The safety supervisor turns a run of them into a
+    fault (``joint_implausible``, ``force_implausible``).
     """
 
     connected: bool
@@ -88,6 +93,7 @@ class DeviceHealth:
     samples: int
     error_counts: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
     detail: str = ""
+    implausible: int = 0
 
     @property
     def errors(self) -> int:

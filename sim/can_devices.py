@@ -9,7 +9,11 @@
 * :class:`ForceSensorEmulator`: a Robotous RFT (or any sensor the DBC/spec describe):
   start/stop/bias commands, frame pairs streamed at ``rate_hz`` from a :class:`WrenchPort`.
 
-Both run either on their own thread (``start()``/``stop()``, like a real device) or
+* :class:`RogueCanParticipant`: a stranger on the bus (another python-can Bus instance on
+  the same channel) that forges servo replies and sensor frames or floods the bus with
+  random frames, for the attack tests of the drivers' plausibility checks.
+
+Both devices run either on their own thread (``start()``/``stop()``, like a real device) or
 synchronously (``handle(msg)``, ``emit_once()``, ``poll()``) for benches and unit tests.
 Fault hooks allow later fault injection (error codes, over-temperature, dropped replies,
 garbage, dropped/out-of-sequence sensor frames).
@@ -22,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import random
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -33,6 +38,7 @@ import can
 from companion.drivers.can.codec_errors import CanCodecError
 from companion.drivers.can.force_codec import ForceDbcSpec, ForceFrameCodec, Wrench
 from companion.drivers.can.mit_codec import (
+    REPLY_LENGTHS,
     MitCommand,
     MitJointConfig,
     SpecialFrame,
@@ -41,7 +47,7 @@ from companion.drivers.can.mit_codec import (
     special_frame,
 )
 
-__all__ = ["ForceSensorEmulator", "JointPort", "MitServoEmulator", "WrenchPort"]
+__all__ = ["ForceSensorEmulator", "JointPort", "MitServoEmulator", "RogueCanParticipant", "WrenchPort"]
 
 log = logging.getLogger(__name__)
 
@@ -140,7 +146,11 @@ class MitServoEmulator(_Threaded):
 
     ``joints`` are the same :class:`MitJointConfig` the host driver uses (CAN ID, ranges,
     mounting direction and zero offset, so the emulated encoder reads what the real one
-    would). ``temperature_c`` [°C] is the initial servo temperature.
+    would; the temperature byte uses each joint's ``temperature_offset_c``).
+    ``temperature_c`` [°C] is the initial servo temperature. ``reply_length``: 8 (CubeMars
+    MIT mode), 7, or 6 (mini-cheetah firmware: no temperature, no error code).
+    ``position_wraps``: the 16-bit position wraps at ±p_max (firmware that keeps counting)
+    instead of saturating.
     """
 
     def __init__(
@@ -152,11 +162,17 @@ class MitServoEmulator(_Threaded):
         reply_id: int = 0x000,
         command_timeout_s: float = 0.1,
         temperature_c: float = 30.0,
+        reply_length: int = 8,
+        position_wraps: bool = False,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__()
+        if reply_length not in REPLY_LENGTHS:
+            raise ValueError(f"reply_length must be one of {REPLY_LENGTHS}, got {reply_length}")
         self._bus, self._owns_bus = _own_bus(bus)
         self.joints = tuple(joints)
+        self.reply_length = reply_length
+        self.position_wraps = position_wraps
         self._port = port
         self._reply_id = reply_id
         self._timeout_s = command_timeout_s
@@ -242,8 +258,12 @@ class MitServoEmulator(_Threaded):
             return
         j = self.joints[i]
         p_m, v_m, t_m = self._motor_state(i)
+        if self.position_wraps:
+            span = 2.0 * j.limits.p_max_rad
+            p_m = (p_m + j.limits.p_max_rad) % span - j.limits.p_max_rad
         data = encode_reply(
-            j.can_id, p_m, v_m, t_m, self.temperature_c[i], self.error_code[i], j.limits
+            j.can_id, p_m, v_m, t_m, self.temperature_c[i], self.error_code[i], j.limits,
+            length=self.reply_length, temperature_offset_c=j.temperature_offset_c,
         )
         self._bus.send(can.Message(arbitration_id=self._reply_id, data=data, is_extended_id=False))
         self.replies_sent += 1
@@ -411,3 +431,68 @@ class ForceSensorEmulator(_Threaded):
 
     def _poll_interval(self) -> float:
         return min(self._period / 4, 0.002)
+
+
+class RogueCanParticipant:
+    """A stranger on a CAN bus: its own python-can Bus on the channel, sending forged frames.
+
+    Nothing on CAN says who sent a frame, so this is what a compromised node, a wrongly
+    configured device or a fault-injection tool can do. Every method sends real frames
+    and returns how many it sent.
+    """
+
+    def __init__(self, bus: can.BusABC | str, *, seed: int = 1) -> None:
+        self._bus, self._owns_bus = _own_bus(bus)
+        self._rng = random.Random(seed)
+        self.frames_sent = 0
+
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        self._bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+        self.frames_sent += 1
+
+    def forge_servo_reply(
+        self,
+        joint: MitJointConfig,
+        position_rad: float,
+        velocity_rad_s: float = 0.0,
+        torque_nm: float = 0.0,
+        temperature_c: float = 40.0,
+        error_code: int = 0,
+        *,
+        reply_id: int = 0x000,
+        count: int = 1,
+    ) -> int:
+        """Send ``count`` MIT replies in ``joint``'s name (motor frame values: rad, rad/s,
+        N·m, °C) on ``reply_id``."""
+        data = encode_reply(
+            joint.can_id, position_rad, velocity_rad_s, torque_nm, temperature_c, error_code,
+            joint.limits, temperature_offset_c=joint.temperature_offset_c,
+        )
+        for _ in range(count):
+            self._send(reply_id, data)
+        return count
+
+    def forge_force_reading(self, codec: ForceFrameCodec, force_n: Sequence[float],
+                            torque_nm: Sequence[float] = (0.0, 0.0, 0.0)) -> int:
+        """Send one complete, well-formed reading (frame pair) of the sensor ``codec``
+        describes, with the given values (N, N·m, sensor frame)."""
+        frames = codec.encode_reading(Wrench(
+            (float(force_n[0]), float(force_n[1]), float(force_n[2])),
+            (float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2]))))
+        for fid, data in frames:
+            self._send(fid, data)
+        return len(frames)
+
+    def flood(self, count: int, ids: Sequence[int] | None = None) -> int:
+        """``count`` frames with random payloads (random length 0..8) on random ``ids``
+        (default: any standard ID)."""
+        rng = self._rng
+        for _ in range(count):
+            fid = rng.choice(ids) if ids else rng.randrange(0x800)
+            self._send(fid, bytes(rng.randrange(256) for _ in range(rng.randrange(9))))
+        return count
+
+    def shutdown(self) -> None:
+        if self._owns_bus:
+            self._bus.shutdown()
+            self._owns_bus = False

@@ -162,6 +162,11 @@ class ForceFrameCodec:
         self._decoders = [m.decode for m in self.data_messages]
         self._lengths = [m.length for m in self.data_messages]
 
+    def count_n(self, component: int) -> float:
+        """One count of wrench component ``component`` (0..5: Fx..Tz) in N or N·m: the
+        finest scale among its signals (RFT: 0.02 N, 0.0005 N·m)."""
+        return abs(self._parts[WRENCH_COMPONENTS[component]][-1][1].scale)
+
     def _message(self, name: str, spec_field: str) -> Any:
         try:
             return self.db.get_message_by_name(name)

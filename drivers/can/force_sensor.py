@@ -12,7 +12,28 @@ It must be a proper rotation (det +1) so that forces and torques map the same wa
 Counted ``ErrorCounter`` kinds (never raised from the receive path): ``decode`` (wrong
 DLC), ``sequence`` (second frame without first, first frame interrupting an incomplete
 reading), ``unexpected_response`` (a response ID that is no F/T data), ``overload``
-(status bits set; counted on change), ``bus_error``, ``send``.
+(status bits set; counted on change), ``bus_error``, ``send``, ``implausible`` (below).
+
+Plausibility before belief: the RFT's frames carry no counter and no checksum beyond the
+CAN CRC, so any participant on the bus can send a frame on 0x001/0x002 and the assembler
+cannot tell it from the sensor's. A complete reading is not used (counted
+``implausible``, the sample keeps the last believed reading, its ``seq`` and stamp do not
+move) when
+
+* it arrives sooner than half a period after the last believed one (``rate_hz``, the
+  sensor's configured output rate): the sensor cannot send that fast, someone else does.
+  Measured with the frames' receive timestamps (socketcan: the kernel's, so a stall of the
+  event loop that delivers queued frames together is no "too fast"); on a ``virtual`` bus,
+  whose stamps are the sender's wall clock, with the driver's clock (the simulated
+  world's in lockstep);
+* a force component changed by more than ``max_force_rate_n_s * (dt + timing_allowance_s)``
+  plus two counts since the last believed reading, or a torque component by more than
+  ``max_torque_rate_nm_s * (...)``: faster than the sensor's output can change.
+
+``health().implausible`` counts those with the frames that are no proper reading
+(``sequence``: a torn or out-of-order frame pair, ``unexpected_response``, ``decode``),
+which is what a stranger on the sensor's IDs produces; the safety supervisor turns a run
+of them into ``force_implausible``.
 """
 
 from __future__ import annotations
@@ -93,6 +114,12 @@ class CanForceSensor(AsyncDevice):
     * ``stale_timeout_s`` [s]: ``health().connected`` is False once the newest reading is
       older than this (RFT default output rate 200 Hz: 5 ms per reading).
     * ``start_on_open``: send the start-output request on ``open()`` (stop on ``close()``).
+    * ``rate_hz`` [Hz]: the sensor's configured output rate (RFT default 200 Hz); readings
+      arriving faster than twice that are not believed. None: no rate check.
+    * ``max_force_rate_n_s`` [N/s], ``max_torque_rate_nm_s`` [N·m/s]: the fastest the
+      sensor's output can change. 2000 N/s is four times a tool meeting the paper's wall
+      (Table 1 k_t = 10^4 N/m) at 0.05 m/s: with ``timing_allowance_s`` [s] (receive
+      jitter, 2 ms) a 1 kHz reading may change by 6 N, a 200 Hz one by 14 N.
     * ``clock``: monotonic clock [s].
     """
 
@@ -106,6 +133,10 @@ class CanForceSensor(AsyncDevice):
         axes: Sequence[str] = ("+x", "+y", "+z"),
         stale_timeout_s: float = 0.05,
         start_on_open: bool = True,
+        rate_hz: float | None = None,
+        max_force_rate_n_s: float = 2_000.0,
+        max_torque_rate_nm_s: float = 100.0,
+        timing_allowance_s: float = 0.002,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.field_prefix = field_prefix
@@ -126,6 +157,22 @@ class CanForceSensor(AsyncDevice):
         if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
             raise DriverConfigError(f"{field_prefix}.stale_timeout_s", "must be > 0")
         self._stale_timeout_s = stale_timeout_s
+        for name, value in (
+            ("max_force_rate_n_s", max_force_rate_n_s),
+            ("max_torque_rate_nm_s", max_torque_rate_nm_s),
+            ("timing_allowance_s", timing_allowance_s),
+            *((("rate_hz", rate_hz),) if rate_hz is not None else ()),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise DriverConfigError(f"{field_prefix}.{name}", f"must be > 0, got {value!r}")
+        self._min_interval_s = 0.0 if rate_hz is None else 0.5 / rate_hz
+        self._max_rate = (max_force_rate_n_s,) * 3 + (max_torque_rate_nm_s,) * 3
+        # two counts of each component (RFT: 0.02 N, 0.0005 N m per count)
+        self._steps2 = tuple(2.0 * self.codec.count_n(k) for k in range(6))
+        self._timing_allowance_s = timing_allowance_s
+        self._rx_stamp = -math.inf  # receive timestamp of the last believed reading [s]
+        self._rx_timestamps = self._link.config.interface != "virtual"
+        self._rate_ref = False  # the last believed reading bounds the next one's change
         self._start_on_open = start_on_open
         self._clock = clock
         self._errors = ErrorCounter()
@@ -172,6 +219,7 @@ class CanForceSensor(AsyncDevice):
     def request_device_bias(self, set_bias: bool = True) -> bool:
         """Ask the sensor itself to bias (or clear its bias); software tare is separate."""
         self._require_open()
+        self._rate_ref = False  # the output steps by the bias: no rate bound across it
         return self._send(*self.codec.bias_request(set_bias))
 
     # -- receive path ----------------------------------------------------------------
@@ -190,9 +238,28 @@ class CanForceSensor(AsyncDevice):
             log.debug("%s: %s", self.field_prefix, exc)
             return
         if wrench is not None:
-            self._accept(wrench)
+            self._accept(wrench, msg.timestamp)
 
-    def _accept(self, wrench: Wrench) -> None:
+    def _implausible_reason(self, raw: tuple[float, ...], now: float, rx_s: float) -> str:
+        """Why this reading cannot be the sensor's ('' = plausible); see the module doc."""
+        if self._min_interval_s and rx_s - self._rx_stamp < self._min_interval_s:
+            return (
+                f"reading {(rx_s - self._rx_stamp) * 1e3:.2f} ms after the last one "
+                f"(the sensor sends every {2e3 * self._min_interval_s:.2f} ms)"
+            )
+        last = self._raw
+        if last is None or not self._rate_ref:
+            return ""
+        dt = max(now - self._stamp, 0.0) + self._timing_allowance_s
+        for k in range(6):
+            change = abs(raw[k] - last[k])
+            limit = self._max_rate[k] * dt + self._steps2[k]
+            if change > limit:
+                name = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")[k]
+                return f"{name} changed by {change:.3f} in {dt * 1e3:.1f} ms (at most {limit:.3f})"
+        return ""
+
+    def _accept(self, wrench: Wrench, rx_s: float = math.nan) -> None:
         sensor = (*wrench.force_n, *wrench.torque_nm)
         (i0, s0), (i1, s1), (i2, s2) = self._axes
         raw = (
@@ -203,12 +270,21 @@ class CanForceSensor(AsyncDevice):
             s1 * sensor[3 + i1],
             s2 * sensor[3 + i2],
         )
+        now = self._clock()
+        rx = rx_s if self._rx_timestamps and rx_s == rx_s and rx_s > 0 else now
+        why = self._implausible_reason(raw, now, rx)
+        if why:
+            self._errors.count("implausible", why)
+            log.debug("%s: reading not believed: %s", self.field_prefix, why)
+            return
+        self._rx_stamp = rx
+        self._rate_ref = True
         if wrench.status != self._status and wrench.status:
             self._errors.count("overload", f"status 0x{wrench.status:02X}")
             log.warning("%s: sensor overload status 0x%02X", self.field_prefix, wrench.status)
         self._status = wrench.status
         self._raw = raw
-        self._stamp = self._clock()
+        self._stamp = now
         self._count += 1
         self._sample = None
         for collector in self._collectors:
@@ -273,10 +349,12 @@ class CanForceSensor(AsyncDevice):
         detail = self._errors.last_error
         if self._status:
             detail = f"overload status 0x{self._status:02X}; {detail}"
+        e = self._errors
         return DeviceHealth(
             connected=self._is_open and self._link.is_open and age <= self._stale_timeout_s,
             last_sample_age_s=age,
             samples=self._count,
-            error_counts=self._errors.snapshot(),
+            error_counts=e.snapshot(),
             detail=detail,
+            implausible=e["implausible"] + e["sequence"] + e["unexpected_response"] + e["decode"],
         )

@@ -14,15 +14,29 @@ packing)::
     byte 6    kd  [3:0] | t [11:8]
     byte 7    t   [7:0]            feed-forward torque, 12 bit, N·m
 
-Reply frame (servo -> host, CubeMars MIT mode, 8 bytes)::
+Reply frame (servo -> host, CubeMars MIT mode, 6, 7 or 8 bytes)::
 
-    byte 0    motor (driver) CAN ID
+    byte 0    motor (driver) CAN ID    (8 bit: servo CAN IDs above 0xFF cannot be told apart)
     byte 1-2  p   [15:0]           position, 16 bit, rad
     byte 3    v   [11:4]           velocity, 12 bit, rad/s
     byte 4    v   [3:0] | t[11:8]
     byte 5    t   [7:0]            torque (current scaled to N·m with the T range), 12 bit
-    byte 6    temperature          raw = °C + 40 (so -40..215 °C), see ``TEMPERATURE_OFFSET_C``
+    byte 6    temperature          raw = °C + offset (per model, ``MIT_TEMPERATURE_OFFSET_C``)
     byte 7    error code           0 = no fault, see ``ERROR_CODE_NAMES``
+
+Reply lengths (``REPLY_LENGTHS``): the 8-byte reply is CubeMars' MIT mode (AK driver
+manual). The original mini-cheetah motor-controller firmware and the AK servos that run
+it answer with the first 6 bytes only (no temperature, no error code): public host code
+reads both, e.g. TMotorCANControl's ``parse_MIT_message`` (neurobionics, accepts 6 or 8
+bytes) and AKROS_bridge (``RX_DATA_LENGTH 6`` for an AK80-6). A 7-byte reply (temperature,
+no error code) is taken the same way for firmware that drops the last byte; no public
+source for it was found, it is accepted because its first 7 bytes mean what they mean in
+the 8-byte reply. A missing temperature decodes as NaN, a missing error code as 0.
+
+Position wrap-around: the 16-bit position covers ``±p_max_rad`` (±12.5 rad, about two
+turns). Firmware that keeps counting past the end wraps the field to the other end (the
+host sees a jump of one span, 25 rad); :class:`MitPositionUnwrapper` turns the readings
+back into a continuous multi-turn position.
 
 Scaling (both directions) maps ``[x_min, x_max]`` linearly onto ``0 .. 2^bits - 1``:
 ``u = int((x - x_min) * (2^bits - 1) / (x_max - x_min))`` with truncation towards zero as
@@ -31,8 +45,12 @@ Because ``2^bits - 1`` is odd, 0 is not exactly representable in a symmetric ran
 torque command decodes to ``-span / (2 * 4095)`` (-4.4 mN·m for ±18 N·m).
 
 Temperature byte: the CubeMars driver manual gives the MIT-mode temperature as an 8-bit
-field covering -40..215 °C, which the public host implementations read as
-``raw - 40``. That is the reading taken here (``TEMPERATURE_OFFSET_C``).
+field covering -40..215 °C, read as ``raw - 40`` (``TEMPERATURE_OFFSET_C``). Not every
+firmware does: TMotorCANControl reads the byte of an AK80-9 as °C with no offset, and a
+user of an AK60-6 V1.1 found ``raw - 40`` unrealistically low at room temperature
+(TMotorCANControl pull request 4). So the offset is a per-model setting
+(``MIT_TEMPERATURE_OFFSET_C``, overridable per servo in the profile): check a cold servo's
+reading against the room temperature.
 
 Special frames (host -> servo, arbitration ID = servo ID): ``FF FF FF FF FF FF FF FC``
 enter motor mode, ``... FD`` exit motor mode, ``... FE`` set the current position as zero.
@@ -54,12 +72,16 @@ __all__ = [
     "ENTER_MOTOR_MODE",
     "ERROR_CODE_NAMES",
     "EXIT_MOTOR_MODE",
+    "MAX_MOTOR_ID",
     "MIT_PRESETS",
+    "MIT_TEMPERATURE_OFFSET_C",
+    "REPLY_LENGTHS",
     "TEMPERATURE_OFFSET_C",
     "ZERO_POSITION",
     "MitCommand",
     "MitJointConfig",
     "MitLimits",
+    "MitPositionUnwrapper",
     "MitReply",
     "SpecialFrame",
     "decode_command",
@@ -74,6 +96,12 @@ __all__ = [
 
 #: Reply byte 6 holds ``temperature_c + TEMPERATURE_OFFSET_C`` (CubeMars MIT mode).
 TEMPERATURE_OFFSET_C = 40
+
+#: Reply lengths accepted (bytes): 6 (mini-cheetah firmware), 7, 8 (CubeMars MIT mode).
+REPLY_LENGTHS = (6, 7, 8)
+
+#: The reply names its servo in one byte: CAN IDs above this cannot answer distinguishably.
+MAX_MOTOR_ID = 0xFF
 
 #: CubeMars MIT-mode error codes (reply byte 7).
 ERROR_CODE_NAMES: dict[int, str] = {
@@ -148,6 +176,12 @@ AK70_10 = MitLimits(p_max_rad=12.5, v_max_rad_s=50.0, t_max_nm=25.0)
 #: Presets by model name, as a profile names them.
 MIT_PRESETS: dict[str, MitLimits] = {"AK80-9": AK80_9, "AK60-6": AK60_6, "AK70-10": AK70_10}
 
+#: Temperature offset [°C] of reply byte 6 per model (°C = raw - offset). 40 for each
+#: shipped model, as in the CubeMars AK driver manual's MIT-mode table; firmware that
+#: reports plain °C (see the module doc) needs 0 in the profile
+#: (``devices.joints.servos[].temperature_offset_c``).
+MIT_TEMPERATURE_OFFSET_C: dict[str, float] = {"AK80-9": 40.0, "AK60-6": 40.0, "AK70-10": 40.0}
+
 
 def float_to_uint(x: float, x_min: float, x_max: float, bits: int) -> int:
     """Map ``x`` in ``[x_min, x_max]`` onto ``0 .. 2^bits - 1`` (clamped, truncated).
@@ -183,7 +217,10 @@ class MitCommand:
 
 @dataclass(frozen=True, slots=True)
 class MitReply:
-    """One decoded CubeMars reply. Units: rad, rad/s, N·m, °C; ``error_code`` 0 = ok."""
+    """One decoded CubeMars reply. Units: rad, rad/s, N·m, °C; ``error_code`` 0 = ok.
+
+    ``temperature_c`` is NaN and ``error_code`` 0 when the reply (6 bytes) does not carry them.
+    """
 
     motor_id: int
     position_rad: float
@@ -278,17 +315,23 @@ def encode_reply(
     temperature_c: float,
     error_code: int,
     limits: MitLimits,
+    *,
+    length: int = 8,
+    temperature_offset_c: float = TEMPERATURE_OFFSET_C,
 ) -> bytes:
-    """Encode a CubeMars reply (servo side; used by the emulator). Values are clamped
-    (temperature °C to -40..215, NaN to -40); units rad, rad/s, N·m, °C."""
+    """Encode a CubeMars reply (servo side; used by the emulator) of ``length`` bytes (6, 7
+    or 8). Values are clamped (temperature °C to the byte's range, NaN to its lowest
+    code); units rad, rad/s, N·m, °C."""
+    if length not in REPLY_LENGTHS:
+        raise ValueError(f"MIT reply length must be one of {REPLY_LENGTHS}, got {length}")
     p_i = float_to_uint(position_rad, -limits.p_max_rad, limits.p_max_rad, 16)
     v_i = float_to_uint(velocity_rad_s, -limits.v_max_rad_s, limits.v_max_rad_s, 12)
     t_i = float_to_uint(torque_nm, -limits.t_max_nm, limits.t_max_nm, 12)
     if temperature_c != temperature_c:  # NaN: the lowest code
         temp_raw = 0
     else:  # clamp first: round() of an infinite temperature would raise
-        temp_raw = round(min(max(temperature_c + TEMPERATURE_OFFSET_C, 0.0), 255.0))
-    return bytes(
+        temp_raw = round(min(max(temperature_c + temperature_offset_c, 0.0), 255.0))
+    data = bytes(
         (
             motor_id & 0xFF,
             p_i >> 8,
@@ -300,15 +343,21 @@ def encode_reply(
             error_code & 0xFF,
         )
     )
+    return data[:length]
 
 
-def decode_reply(data: bytes | bytearray, limits: MitLimits) -> MitReply:
-    """Decode an 8-byte CubeMars MIT reply. Raises CanCodecError on a wrong length.
+def decode_reply(
+    data: bytes | bytearray,
+    limits: MitLimits,
+    temperature_offset_c: float = TEMPERATURE_OFFSET_C,
+) -> MitReply:
+    """Decode a 6, 7 or 8-byte MIT reply. Raises CanCodecError on another length.
 
-    Units of the result: rad, rad/s, N·m, °C (``raw - TEMPERATURE_OFFSET_C``).
+    Units of the result: rad, rad/s, N·m, °C (``raw - temperature_offset_c``; NaN when the
+    reply has no temperature byte), error code 0 when it has no error byte.
     """
-    if len(data) != 8:
-        raise CanCodecError(f"MIT reply must be 8 bytes, got {len(data)}")
+    if len(data) not in REPLY_LENGTHS:
+        raise CanCodecError(f"MIT reply must be 6, 7 or 8 bytes, got {len(data)}")
     p_i = (data[1] << 8) | data[2]
     v_i = (data[3] << 4) | (data[4] >> 4)
     t_i = ((data[4] & 0xF) << 8) | data[5]
@@ -317,22 +366,62 @@ def decode_reply(data: bytes | bytearray, limits: MitLimits) -> MitReply:
         position_rad=uint_to_float(p_i, -limits.p_max_rad, limits.p_max_rad, 16),
         velocity_rad_s=uint_to_float(v_i, -limits.v_max_rad_s, limits.v_max_rad_s, 12),
         torque_nm=uint_to_float(t_i, -limits.t_max_nm, limits.t_max_nm, 12),
-        temperature_c=float(data[6] - TEMPERATURE_OFFSET_C),
-        error_code=data[7],
+        temperature_c=float(data[6] - temperature_offset_c) if len(data) > 6 else math.nan,
+        error_code=data[7] if len(data) > 7 else 0,
     )
+
+
+class MitPositionUnwrapper:
+    """Multi-turn position from the wrapping 16-bit MIT position field [rad].
+
+    The field covers ``[-p_max, p_max]``; firmware that wraps it jumps by one span
+    (``2 p_max``) when the motor crosses an end. :meth:`unwrap` adds the whole spans that
+    bring a reading nearest the previous accepted one (a real joint moves far less than
+    half a span, 12.5 rad, between two replies); :meth:`accept` makes a reading the
+    reference (callers accept only the readings they believe). Before the first accepted
+    reading a reading is taken as it is (the encoder powers up inside its range).
+    """
+
+    __slots__ = ("_last", "_span")
+
+    def __init__(self, p_max_rad: float) -> None:
+        self._span = 2.0 * p_max_rad
+        self._last = math.nan
+
+    def unwrap(self, p_rad: float) -> float:
+        """The multi-turn position [rad] of one reading (not yet the reference)."""
+        last = self._last
+        if last != last:  # NaN: no reference yet
+            return p_rad
+        return p_rad + self._span * round((last - p_rad) / self._span)
+
+    def accept(self, p_unwrapped_rad: float) -> None:
+        """Make ``p_unwrapped_rad`` (from :meth:`unwrap`) the reference for the next reading."""
+        self._last = p_unwrapped_rad
+
+    def reset(self) -> None:
+        self._last = math.nan
 
 
 @dataclass(frozen=True, slots=True)
 class MitJointConfig:
     """One arm joint driven by one MIT servo.
 
-    * ``can_id``: the servo's CAN ID (1..0x7FF; CubeMars IDs are 1..254 in practice).
+    * ``can_id``: the servo's CAN ID, 1..255 (:data:`MAX_MOTOR_ID`: the reply names its servo
+      in byte 0, so a larger 11-bit ID could not be told apart from ``can_id & 0xFF``).
     * ``limits``: the model's encoding ranges (e.g. :data:`AK80_9`).
     * ``direction``: +1 or -1, sign from motor to joint (``q = direction * p_motor + ...``).
     * ``zero_offset_rad``: the joint angle (rad) at which the motor encoder reads 0, so
       ``q = direction * p_motor + zero_offset_rad`` and ``tau_motor = direction * tau_joint``.
     * ``max_temperature_c``: replies above this temperature (°C) are counted as
       ``over_temperature`` and shown in ``health().detail``.
+    * ``temperature_offset_c``: reply byte 6 = °C + this (per model,
+      :data:`MIT_TEMPERATURE_OFFSET_C`).
+    * ``max_speed_rad_s``: the fastest the joint can really turn [rad/s] (None: the
+      model's velocity range); a reply the joint cannot have reached since the last
+      believed one is implausible (:mod:`companion.drivers.can.servos`).
+    * ``max_temperature_rate_c_s``: the fastest the reported temperature can really
+      change [°C/s] (a winding heats over seconds to minutes).
     """
 
     can_id: int
@@ -340,11 +429,23 @@ class MitJointConfig:
     direction: int = 1
     zero_offset_rad: float = 0.0
     max_temperature_c: float = 80.0
+    temperature_offset_c: float = TEMPERATURE_OFFSET_C
+    max_speed_rad_s: float | None = None
+    max_temperature_rate_c_s: float = 10.0
+
+    @property
+    def speed_limit_rad_s(self) -> float:
+        """``max_speed_rad_s``, or the model's velocity range when it is None [rad/s]."""
+        return self.limits.v_max_rad_s if self.max_speed_rad_s is None else self.max_speed_rad_s
 
     def validate(self, field_path: str) -> None:
         """Raise DriverConfigError naming the offending ``field_path.<field>``."""
-        if not isinstance(self.can_id, int) or not 0 < self.can_id <= 0x7FF:
-            raise DriverConfigError(f"{field_path}.can_id", f"must be 1..0x7FF, got {self.can_id!r}")
+        if not isinstance(self.can_id, int) or not 0 < self.can_id <= MAX_MOTOR_ID:
+            raise DriverConfigError(
+                f"{field_path}.can_id",
+                f"must be 1..{MAX_MOTOR_ID} (the reply carries the ID in one byte), "
+                f"got {self.can_id!r}",
+            )
         if not isinstance(self.limits, MitLimits):
             raise DriverConfigError(f"{field_path}.limits", "must be a MitLimits")
         self.limits.validate(f"{field_path}.limits")
@@ -358,4 +459,22 @@ class MitJointConfig:
             raise DriverConfigError(
                 f"{field_path}.max_temperature_c",
                 f"must be within -40..215 °C, got {self.max_temperature_c!r}",
+            )
+        if not (math.isfinite(self.temperature_offset_c) and 0 <= self.temperature_offset_c <= 100):
+            raise DriverConfigError(
+                f"{field_path}.temperature_offset_c",
+                f"must be within 0..100 °C, got {self.temperature_offset_c!r}",
+            )
+        v = self.max_speed_rad_s
+        if v is not None and not (math.isfinite(v) and 0 < v <= self.limits.v_max_rad_s):
+            raise DriverConfigError(
+                f"{field_path}.max_speed_rad_s",
+                f"must be within 0..{self.limits.v_max_rad_s:g} rad/s (the model's velocity "
+                f"range), got {v!r}",
+            )
+        rate = self.max_temperature_rate_c_s
+        if not (math.isfinite(rate) and 0 < rate <= 1000):
+            raise DriverConfigError(
+                f"{field_path}.max_temperature_rate_c_s",
+                f"must be within 0..1000 °C/s, got {rate!r}",
             )

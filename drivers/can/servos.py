@@ -7,7 +7,7 @@ shared :class:`~companion.drivers.can.bus.CanLink` Notifier on the loop thread.
 
 Receive path rules: nothing raises out of it. Counted ``ErrorCounter`` kinds:
 
-* ``decode``: a reply frame with a DLC other than 8;
+* ``decode``: a reply frame with a DLC other than 6, 7 or 8 (``mit_codec.REPLY_LENGTHS``);
 * ``unknown_id``: a reply whose motor ID (byte 0) is no configured joint;
 * ``bus_error``: a CAN error frame;
 * ``out_of_range``: a reply position at the end of the 16-bit range (saturated encoder);
@@ -16,7 +16,40 @@ Receive path rules: nothing raises out of it. Counted ``ErrorCounter`` kinds:
 * ``timeout``: a command stayed unanswered for longer than ``reply_timeout_s`` when the
   next command went out;
 * ``send``: ``bus.send`` failed (full queue, bus off); ``clamped``: a torque outside the
-  servo's range (or NaN) was clamped; ``not_enabled``: ``send_torques`` before ``enable``.
+  servo's range (or NaN) was clamped; ``not_enabled``: ``send_torques`` before ``enable``;
+* ``implausible``: a well-formed reply the joint cannot have sent (below); not used;
+* ``exit_failed``: at ``close()`` a joint's EXIT (motor mode off) frame could not be sent
+  or was not confirmed: that servo may still be in torque mode (also logged as an error
+  and kept in :attr:`CanJointActuators.shutdown_problems`).
+
+Plausibility before belief (CAN frames carry no sender authentication: any participant
+can answer on the reply ID with a servo's motor ID). A reply is compared with the joint's
+last believed reply, ``dt`` seconds older, and with the last commands; it is
+implausible, counted and dropped (the sample keeps the last believed values, the reply
+age keeps growing) when
+
+* the position moved further than the joint can turn: ``|q - q_last| > max_speed * (dt +
+  timing_allowance_s) + 2 position steps`` (``MitJointConfig.speed_limit_rad_s``);
+* the velocity is beyond ``max_speed`` (plus two velocity steps);
+* (temperature only: the rest of the reply is used) the temperature changed faster than a
+  winding can, ``|T - T_last| > 1 °C (one step) + max_temperature_rate_c_s * (dt +
+  timing_allowance_s)``: one reading of 120 °C after 40 °C is not believed, and counted
+  once a reply at the believed level contradicts it; a step every reply confirms for
+  ``temperature_confirm_s`` is believed;
+* in torque mode, the torque lies outside ``[min(0, c), max(0, c)]`` widened by
+  ``torque_tolerance`` (a fraction of the model's torque range), ``c`` the last two torque
+  commands: a servo reports the torque it was asked for, or less (voltage limit at speed,
+  firmware timeout), never much more or the opposite sign.
+
+A real reply arriving after forged ones is still compared with the last believed reply,
+and the bounds grow with ``dt``, so a joint that really moved is believed again. The
+count of implausible replies (with ``decode`` and ``unknown_id`` frames: strangers on
+the reply ID) is ``health().implausible``, which the safety supervisor watches.
+
+Multi-turn position: the 16-bit position field covers ±12.5 rad (AK80-9 etc.) and wraps
+on firmware that keeps counting; each joint's readings go through a
+:class:`~companion.drivers.can.mit_codec.MitPositionUnwrapper` (motor frame) before the
+joint conversion, so the joint angle stays continuous across the wrap.
 
 Joint/motor conversion (per :class:`MitJointConfig`): ``q = direction * p_motor +
 zero_offset_rad``, ``qd = direction * v_motor``, ``tau_joint = direction * tau_motor``.
@@ -50,10 +83,11 @@ from companion.drivers.can.mit_codec import (
     ENTER_MOTOR_MODE,
     ERROR_CODE_NAMES,
     EXIT_MOTOR_MODE,
-    TEMPERATURE_OFFSET_C,
+    REPLY_LENGTHS,
     ZERO_POSITION,
     MitJointConfig,
     MitLimits,
+    MitPositionUnwrapper,
     encode_command_clamped,
     uint_to_float,
 )
@@ -87,6 +121,12 @@ class CanJointActuators(AsyncDevice):
     * ``enable_timeout_s`` [s]: how long ``enable``/``disable`` wait for each joint's reply.
     * ``link_timeout_s`` [s]: ``health().connected`` is False once the oldest joint's
       newest reply is older than this.
+    * ``timing_allowance_s`` [s]: receive-time jitter allowed in the plausibility bounds
+      (replies handed over together by one poll, bus queueing).
+    * ``temperature_confirm_s`` [s]: a temperature step is believed once every reply
+      confirmed it for this long (see :meth:`_believed_temperature`).
+    * ``torque_tolerance``: fraction of the model's torque range a reply may exceed the
+      commanded torque by (current-loop ripple and lag, the firmware's torque estimate).
     * ``clock``: monotonic clock [s] for stamps and ages.
     """
 
@@ -100,6 +140,9 @@ class CanJointActuators(AsyncDevice):
         reply_timeout_s: float = 0.005,
         enable_timeout_s: float = 0.2,
         link_timeout_s: float = 0.1,
+        timing_allowance_s: float = 0.002,
+        torque_tolerance: float = 0.15,
+        temperature_confirm_s: float = 0.02,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.field_prefix = field_prefix
@@ -132,6 +175,9 @@ class CanJointActuators(AsyncDevice):
             ("reply_timeout_s", reply_timeout_s),
             ("enable_timeout_s", enable_timeout_s),
             ("link_timeout_s", link_timeout_s),
+            ("timing_allowance_s", timing_allowance_s),
+            ("torque_tolerance", torque_tolerance),
+            ("temperature_confirm_s", temperature_confirm_s),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise DriverConfigError(f"{field_prefix}.{name}", f"must be > 0, got {value!r}")
@@ -159,6 +205,18 @@ class CanJointActuators(AsyncDevice):
         self._over_temp = [False] * n
         self._answered = 0  # number of joints that replied at least once
         self._replies = 0
+        # plausibility: per joint, motor-frame unwrapping and the last two torque commands
+        self._unwrap = [MitPositionUnwrapper(j.limits.p_max_rad) for j in joints]
+        self._cmd_tau = [(0.0, 0.0)] * n  # joint frame, as clamped by the servo
+        self._commanded = [False] * n  # a torque command went out since enable()
+        self._implausible = [0] * n
+        self._implausible_streak = [0] * n
+        self._timing_allowance_s = timing_allowance_s
+        self._torque_tolerance = torque_tolerance
+        self._temperature_confirm_s = temperature_confirm_s
+        # per joint: a temperature not yet believed (value °C, first seen s, last seen s)
+        self._temp_candidate: list[tuple[float, float, float] | None] = [None] * n
+        self.shutdown_problems: tuple[str, ...] = ()
         self._seq = 0
         self._dirty = False
         self._sample: JointSample | None = None
@@ -167,6 +225,12 @@ class CanJointActuators(AsyncDevice):
         self._dir = [j.direction for j in self.joints]
         self._off = [j.zero_offset_rad for j in self.joints]
         self._lim = [j.limits for j in self.joints]
+        self._toff = [j.temperature_offset_c for j in self.joints]
+        self._vmax = [j.speed_limit_rad_s for j in self.joints]
+        self._trate = [j.max_temperature_rate_c_s for j in self.joints]
+        # two quantisation steps of position and velocity (motor frame = joint frame magnitudes)
+        self._p_step2 = [4.0 * j.limits.p_max_rad / 65535.0 for j in self.joints]
+        self._v_step2 = [4.0 * j.limits.v_max_rad_s / 4095.0 for j in self.joints]
 
     # -- lifecycle -------------------------------------------------------------------
 
@@ -176,11 +240,44 @@ class CanJointActuators(AsyncDevice):
 
     async def _close(self) -> None:
         if self._enabled:
-            for joint in self.joints:
-                self._link.send_nowait(joint.can_id, EXIT_MOTOR_MODE)
-            self._enabled = False
+            await self._exit_at_close()
         self._link.unsubscribe(self._on_frame)
         await self._link.close()
+
+    async def _exit_at_close(self) -> None:
+        """EXIT (motor mode off) to every joint at shutdown, and wait up to
+        ``enable_timeout_s`` for each joint's confirmation. A frame that could not be sent or
+        a joint that did not confirm is counted (``exit_failed``), logged as an error and kept
+        in :attr:`shutdown_problems`: that servo may still be in torque mode (it applies its
+        last command until its own CAN timeout)."""
+        self._enabled = False
+        problems: list[str] = []
+        t0 = self._clock()
+        waiting: list[int] = []
+        for i, joint in enumerate(self.joints):
+            if self._link.send_nowait(joint.can_id, EXIT_MOTOR_MODE):
+                waiting.append(i)
+            else:
+                problems.append(
+                    f"{self.field_prefix}.joints[{i}] (CAN ID 0x{joint.can_id:02X}): "
+                    "EXIT frame not sent"
+                )
+        deadline = t0 + self._enable_timeout_s
+        while waiting:
+            self._link.poll()
+            waiting = [i for i in waiting if self._stamp[i] < t0]
+            if not waiting or self._clock() >= deadline:
+                break
+            await asyncio.sleep(0.0005)
+        for i in waiting:
+            problems.append(
+                f"{self.field_prefix}.joints[{i}] (CAN ID 0x{self.joints[i].can_id:02X}): "
+                f"EXIT not confirmed within {self._enable_timeout_s:g} s"
+            )
+        for problem in problems:
+            self._errors.count("exit_failed", problem)
+            log.error("%s: the servo may still be in motor mode", problem)
+        self.shutdown_problems = tuple(problems)
 
     @property
     def enabled(self) -> bool:
@@ -216,6 +313,8 @@ class CanJointActuators(AsyncDevice):
         self._require_open()
         await self._special_to_all(ENTER_MOTOR_MODE, "enter motor mode")
         self._pending_since = [None] * self.joint_count
+        self._cmd_tau = [(0.0, 0.0)] * self.joint_count
+        self._commanded = [False] * self.joint_count
         self._enabled = True
 
     async def disable(self) -> None:
@@ -260,6 +359,11 @@ class CanJointActuators(AsyncDevice):
             )
             if clamped:
                 self._errors.count("clamped", f"joint {i}: torque {torques[i]!r} clamped")
+            t_max = self._lim[i].t_max_nm
+            tau = torques[i]
+            tau = min(max(tau, -t_max), t_max) if tau == tau else 0.0
+            self._cmd_tau[i] = (self._cmd_tau[i][1], tau)
+            self._commanded[i] = True
             if not link.send_nowait(joint.can_id, data):
                 self._errors.count("send", f"joint {i}: send failed")
             elif pending[i] is None:
@@ -276,7 +380,7 @@ class CanJointActuators(AsyncDevice):
         if aid != self._reply_id and aid not in self._index_of:
             return  # another device's frame
         data = msg.data
-        if len(data) != 8:
+        if len(data) not in REPLY_LENGTHS:
             self._errors.count("decode", f"reply 0x{aid:03X} with DLC {len(data)}")
             log.debug("%s: reply 0x%03X with DLC %d", self.field_prefix, aid, len(data))
             return
@@ -290,12 +394,27 @@ class CanJointActuators(AsyncDevice):
         v_i = (data[3] << 4) | (data[4] >> 4)
         t_i = ((data[4] & 0xF) << 8) | data[5]
         d = self._dir[i]
-        self._pos[i] = d * _bin_middle(p_i, lim.p_max_rad, 16) + self._off[i]
-        self._vel[i] = d * _bin_middle(v_i, lim.v_max_rad_s, 12)
-        self._tau[i] = d * _bin_middle(t_i, lim.t_max_nm, 12)
-        temp = float(data[6] - TEMPERATURE_OFFSET_C)
+        p_motor = self._unwrap[i].unwrap(_bin_middle(p_i, lim.p_max_rad, 16))
+        pos = d * p_motor + self._off[i]
+        vel = d * _bin_middle(v_i, lim.v_max_rad_s, 12)
+        tau = d * _bin_middle(t_i, lim.t_max_nm, 12)
+        temp = float(data[6] - self._toff[i]) if len(data) > 6 else math.nan
+        now = self._clock()
+        why = self._implausible_reason(i, now, pos, vel, tau, temp)
+        if why:
+            self._implausible[i] += 1
+            self._implausible_streak[i] += 1
+            self._errors.count("implausible", f"joint {i}: {why}")
+            log.debug("%s: joint %d reply not believed: %s", self.field_prefix, i, why)
+            return
+        temp = self._believed_temperature(i, now, temp)
+        self._implausible_streak[i] = 0
+        self._unwrap[i].accept(p_motor)
+        self._pos[i] = pos
+        self._vel[i] = vel
+        self._tau[i] = tau
         self._temp[i] = temp
-        code = data[7]
+        code = data[7] if len(data) > 7 else 0
         if p_i in (0, 0xFFFF):
             self._errors.count("out_of_range", f"joint {i}: position at range end")
         if code != self._err[i]:
@@ -311,10 +430,76 @@ class CanJointActuators(AsyncDevice):
         self._over_temp[i] = hot
         if self._stamp[i] == -math.inf:
             self._answered += 1
-        self._stamp[i] = self._clock()
+        self._stamp[i] = now
         self._pending_since[i] = None
         self._replies += 1
         self._dirty = True
+
+    def _believed_temperature(self, i: int, now: float, temp: float) -> float:
+        """The temperature [°C] to believe from a reply that is plausible otherwise.
+
+        A change faster than ``max_temperature_rate_c_s`` is not believed (the last believed
+        temperature is kept) unless every reply confirms the new level for
+        ``temperature_confirm_s`` (a real sensor step, e.g. a reconnected thermistor); a
+        reply back at the believed level ends that, and the unconfirmed level counts as one
+        implausible reply (one forged 120 °C among 40 °C replies: counted, never believed).
+        """
+        last = self._temp[i]
+        if temp != temp or last != last:  # no temperature byte, or the first one
+            self._temp_candidate[i] = None
+            return temp
+        dt = max(now - self._stamp[i], 0.0) + self._timing_allowance_s
+        rate = self._trate[i]
+        if abs(temp - last) <= 1.0 + rate * dt:
+            cand = self._temp_candidate[i]
+            if cand is not None:
+                self._temp_candidate[i] = None
+                self._implausible[i] += 1
+                self._errors.count(
+                    "implausible",
+                    f"joint {i}: temperature {cand[0]:.0f} °C after {last:.0f} °C not confirmed "
+                    f"(at most {rate:g} °C/s)",
+                )
+            return temp
+        cand = self._temp_candidate[i]
+        allowance = self._timing_allowance_s
+        if cand is not None and abs(temp - cand[0]) <= 1.0 + rate * (now - cand[2] + allowance):
+            since = cand[1]
+        else:
+            since = now
+        if now - since >= self._temperature_confirm_s:
+            self._temp_candidate[i] = None
+            return temp
+        self._temp_candidate[i] = (temp, since, now)
+        return last
+
+    def _implausible_reason(
+        self, i: int, now: float, pos: float, vel: float, tau: float, temp: float
+    ) -> str:
+        """Why joint ``i`` cannot have sent this reply ('' = plausible); see the module doc.
+        Units: s, rad, rad/s, N·m, °C (joint frame)."""
+        vmax = self._vmax[i]
+        if abs(vel) > vmax + self._v_step2[i]:
+            return f"velocity {vel:+.2f} rad/s beyond the joint's {vmax:g} rad/s"
+        if self._stamp[i] != -math.inf:
+            dt = max(now - self._stamp[i], 0.0) + self._timing_allowance_s
+            jump = abs(pos - self._pos[i])
+            if jump > vmax * dt + self._p_step2[i]:
+                return (
+                    f"position {pos:+.3f} rad is {jump:.3f} rad from the last believed "
+                    f"{self._pos[i]:+.3f} rad {dt * 1e3:.1f} ms ago (at most {vmax * dt:.3f} rad)"
+                )
+        if self._enabled and self._commanded[i]:
+            c_prev, c_last = self._cmd_tau[i]
+            tol = self._torque_tolerance * self._lim[i].t_max_nm
+            lo = min(0.0, c_prev, c_last) - tol
+            hi = max(0.0, c_prev, c_last) + tol
+            if not lo <= tau <= hi:
+                return (
+                    f"torque {tau:+.2f} N m outside [{lo:+.2f}, {hi:+.2f}] N m "
+                    f"(commanded {c_prev:+.2f}, {c_last:+.2f})"
+                )
+        return ""
 
     def latest(self) -> JointSample | None:
         """Newest reply of every joint as one JointSample (None until all answered once).
@@ -353,12 +538,25 @@ class CanJointActuators(AsyncDevice):
             if c
         ]
         problems += [f"joint {i}: over temperature" for i, h in enumerate(self._over_temp) if h]
+        problems += [
+            f"joint {i}: {k} replies not believed in a row"
+            for i, k in enumerate(self._implausible_streak)
+            if k
+        ]
+        problems += list(self.shutdown_problems)
         if self._errors.last_error:
             problems.append(f"last: {self._errors.last_error}")
+        errors = self._errors
         return DeviceHealth(
             connected=self._is_open and self._link.is_open and age <= self._link_timeout_s,
             last_sample_age_s=age,
             samples=self._replies,
-            error_counts=self._errors.snapshot(),
+            error_counts=errors.snapshot(),
             detail="; ".join(problems),
+            implausible=errors["implausible"] + errors["unknown_id"] + errors["decode"],
         )
+
+    @property
+    def implausible_counts(self) -> tuple[int, ...]:
+        """Replies not believed so far, per joint (see the module doc)."""
+        return tuple(self._implausible)
