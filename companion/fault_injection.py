@@ -9,7 +9,8 @@ Where it lands:
 * with ``--wire``: the wire emulators for what travels on a wire (the vehicle emulator's
   link, telemetry, mode and battery; the servo emulators' replies, error codes and
   temperatures; the force-sensor emulator's stream), the world for what is physical (the
-  wall, a gust, a load on the force sensor).
+  wall, a gust, a load on the force sensor); ``servo_forged`` and ``can_flood`` put a
+  :class:`~companion.sim.can_devices.RogueCanParticipant` on the emulators' CAN channel.
 
 ``controller_nan`` and ``arm_overrun`` act on the app itself: the app asks
 :meth:`FaultInjector.controller_nan` and :meth:`FaultInjector.arm_period_factor` each arm
@@ -28,6 +29,7 @@ from companion.drivers.base import FlightMode
 from companion.faults import (
     ArmOverrunFault,
     BatteryLowFault,
+    CanFloodFault,
     ContactForceFault,
     ControllerNanFault,
     ForceJumpFault,
@@ -36,6 +38,7 @@ from companion.faults import (
     PilotTakeoverFault,
     ScheduledFault,
     ServoErrorFault,
+    ServoForgedFault,
     ServoOverTemperatureFault,
     ServoSilentFault,
     _Fault,
@@ -193,11 +196,38 @@ class FaultInjector:
             before = w.servo_temperature_c[j]
             w.set_servo_temperature(j, spec.temperature_c)
             return lambda: w.set_servo_temperature(j, before), None
+        if isinstance(spec, ServoForgedFault) and servos is not None:
+            return self._forge_servo(servos, spec)
+        if isinstance(spec, CanFloodFault) and sensor is not None:
+            return self._flood(sensor, spec)
         if isinstance(spec, GeofenceFault):
             force, torque = w.ext_force_world_n, w.ext_torque_body_nm
             w.set_external_wrench(tuple(force[i] + spec.force_n[i] for i in range(3)), torque)
             return lambda: w.set_external_wrench(force, torque), None
         return None, None  # controller_nan, arm_overrun: the app asks each tick
+
+    @staticmethod
+    def _forge_servo(servos: Any, spec: ServoForgedFault
+                     ) -> tuple[Callable[[], None], Callable[[float], None]]:
+        from companion.sim.can_devices import RogueCanParticipant
+
+        rogue = RogueCanParticipant(servos.channel)
+        joint = servos.joints[spec.joint]
+        p_motor = joint.direction * (spec.position_rad - joint.zero_offset_rad)
+
+        def forge(t: float) -> None:
+            rogue.forge_servo_reply(joint, p_motor, temperature_c=spec.temperature_c,
+                                    reply_id=servos.reply_id, count=spec.per_tick)
+
+        return rogue.shutdown, forge
+
+    @staticmethod
+    def _flood(sensor: Any, spec: CanFloodFault) -> tuple[Callable[[], None], Callable[[float], None]]:
+        from companion.sim.can_devices import RogueCanParticipant
+
+        rogue = RogueCanParticipant(sensor.channel)
+        ids = tuple(sensor.codec.data_index)
+        return rogue.shutdown, lambda t: rogue.flood(spec.frames_per_tick, ids=ids)
 
     def _wall_motion(self, spec: ContactForceFault | PenetrationFault, t0: float) -> Callable[[float], None]:
         wall = self.world.plant.wall

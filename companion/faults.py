@@ -30,6 +30,11 @@ them, in-process or through the wire emulators):
 ``arm_overrun``             every arm tick takes ``period_factor`` periods
 ``battery_low``             the autopilot reports ``voltage_v``
 ``geofence``                a gust ``force_n`` (world frame) pushes the vehicle
+``servo_forged``            (``--wire`` only) a rogue CAN participant answers in servo ``joint``'s
+                            name: ``position_rad`` (joint frame), ``temperature_c``, ``per_tick``
+                            forged replies per physics step
+``can_flood``               (``--wire`` only) a rogue CAN participant sends ``frames_per_tick``
+                            random frames per physics step on the force sensor's frame IDs
 ==========================  ====================================================================
 """
 
@@ -55,6 +60,7 @@ class _Fault(Strict):
 
     device: ClassVar[str] = "autopilot"
     on_wire: ClassVar[bool] = True
+    in_process: ClassVar[bool] = True  # False: needs a real wire (a CAN bus) to act on
 
     at_s: float = _f(unit="s", ge=0.0, le=3600.0, doc="start, after the flight's start or after_phase")
     after_phase: PhaseName | None = Field(
@@ -141,6 +147,22 @@ class ServoOverTemperatureFault(_ServoFault):
     temperature_c: float = _f(95.0, unit="degC", ge=-40.0, le=250.0)
 
 
+class ServoForgedFault(_ServoFault):
+    in_process: ClassVar[bool] = False
+    kind: Literal["servo_forged"]
+    position_rad: float = _f(0.0, unit="rad", ge=-12.5, le=12.5,
+                             doc="the joint angle the forged replies report")
+    temperature_c: float = _f(40.0, unit="degC", ge=-40.0, le=215.0, doc="the temperature they report")
+    per_tick: int = _f(1, unit="frames", ge=1, le=100, doc="forged replies per physics step")
+
+
+class CanFloodFault(_Lasting):
+    device: ClassVar[str] = "force_sensor"
+    in_process: ClassVar[bool] = False
+    kind: Literal["can_flood"]
+    frames_per_tick: int = _f(10, unit="frames", ge=1, le=1000, doc="random frames per physics step")
+
+
 class ControllerNanFault(_Fault):
     kind: Literal["controller_nan"]
     duration_s: float = _f(0.0, unit="s", ge=0.0, le=3600.0, doc="0: one arm tick")
@@ -167,6 +189,7 @@ FAULT_MODELS: tuple[type[_Fault], ...] = (
     LinkLossFault, TelemetryLossFault, PilotTakeoverFault, ContactForceFault, PenetrationFault,
     ForceStaleFault, ForceNanFault, ForceJumpFault, ServoSilentFault, ServoErrorFault,
     ServoOverTemperatureFault, ControllerNanFault, ArmOverrunFault, BatteryLowFault, GeofenceFault,
+    ServoForgedFault, CanFloodFault,
 )
 FAULT_KINDS: tuple[str, ...] = tuple(
     str(get_args(m.model_fields["kind"].annotation)[0]) for m in FAULT_MODELS)
@@ -186,7 +209,9 @@ InjectedFault = Annotated[
     | ControllerNanFault
     | ArmOverrunFault
     | BatteryLowFault
-    | GeofenceFault,
+    | GeofenceFault
+    | ServoForgedFault
+    | CanFloodFault,
     Field(discriminator="kind"),
 ]
 
@@ -294,6 +319,8 @@ def check_schedule(
         if wire and not f.on_wire:
             problems.append(f"{source}.{i} ({kind}): cannot be sent on the wire (the CAN sensor sends "
                             "int16 counts); run it in-process, without --wire")
+        if not wire and not f.in_process:
+            problems.append(f"{source}.{i} ({kind}): acts on the CAN bus; run it with --wire")
     if problems:
         raise ProfileError(problems)
 

@@ -74,6 +74,14 @@ class WrenchPort(Protocol):
         ...
 
 
+def _channel_of(bus: can.BusABC | str) -> str | None:
+    """The channel name a second participant opens to join ``bus`` (virtual buses)."""
+    if isinstance(bus, str):
+        return bus
+    channel = getattr(bus, "channel_id", None)
+    return channel if isinstance(channel, str) else None
+
+
 def _own_bus(bus: can.BusABC | str) -> tuple[can.BusABC, bool]:
     if isinstance(bus, str):
         return can.Bus(interface="virtual", channel=bus), True
@@ -170,11 +178,13 @@ class MitServoEmulator(_Threaded):
         if reply_length not in REPLY_LENGTHS:
             raise ValueError(f"reply_length must be one of {REPLY_LENGTHS}, got {reply_length}")
         self._bus, self._owns_bus = _own_bus(bus)
+        self.channel = _channel_of(bus)
         self.joints = tuple(joints)
         self.reply_length = reply_length
         self.position_wraps = position_wraps
         self._port = port
         self._reply_id = reply_id
+        self.reply_id = reply_id
         self._timeout_s = command_timeout_s
         self._clock = clock
         self._index = {j.can_id: i for i, j in enumerate(self.joints)}
@@ -337,6 +347,7 @@ class ForceSensorEmulator(_Threaded):
     ) -> None:
         super().__init__()
         self._bus, self._owns_bus = _own_bus(bus)
+        self.channel = _channel_of(bus)
         self.codec = ForceFrameCodec(dbc_path, field_prefix, spec)
         self._port = port
         self._period = 1.0 / rate_hz

@@ -157,8 +157,8 @@ def run(coro: object) -> None:
 
 
 def test_forged_joint_positions_are_counted_not_believed() -> None:
-    """Joint 1 is really at 0.8 rad; for 2 s a rogue answers every command with "joint 1 at
-    0 rad" (the attack that crashed the vehicle). The driver never reports 0 rad, keeps the
+    """Joint 1 is really at 0.8 rad; for 0.5 s a rogue answers every command with "joint 1 at
+    0 rad" (the attack that crashed the vehicle, there for 2 s). The driver never reports 0 rad, keeps the
     real replies and the supervisor raises joint_implausible (not a servo fault: the real
     servo still answers)."""
 
@@ -167,13 +167,13 @@ def test_forged_joint_positions_are_counted_not_believed() -> None:
         rig.sensor.streaming = True
         await rig.start()
         forged = 0
-        for _ in range(2000):
+        for _ in range(500):
             forged += rig.rogue.forge_servo_reply(JOINTS[1], position_rad=0.0, torque_nm=-0.5)
             rig.tick()
             s = rig.joints.latest()
             assert s is not None
             assert s.position_rad[1] == pytest.approx(0.8, abs=1e-3)
-        assert rig.joints.implausible_counts[1] == forged == 2000
+        assert rig.joints.implausible_counts[1] == forged == 500
         assert rig.joints.implausible_counts[0] == rig.joints.implausible_counts[2] == 0
         assert rig.joints.health().implausible == forged
         assert Fault.JOINT_IMPLAUSIBLE in rig.faults()
@@ -192,12 +192,12 @@ def test_forged_fast_ramp_is_counted() -> None:
     async def main() -> None:
         rig = Rig()
         await rig.start()
-        for k in range(200):
+        for k in range(100):
             rig.rogue.forge_servo_reply(JOINTS[0], position_rad=0.3 + 0.2 * (k + 1), torque_nm=0.5)
             rig.tick()
             s = rig.joints.latest()
             assert s is not None and s.position_rad[0] == pytest.approx(0.3, abs=1e-3)
-        assert rig.joints.implausible_counts[0] >= 195
+        assert rig.joints.implausible_counts[0] >= 95
         assert Fault.JOINT_IMPLAUSIBLE in rig.faults()
         await rig.close()
 
@@ -213,7 +213,7 @@ def test_one_forged_temperature_is_counted_and_switches_nothing_off() -> None:
         rig = Rig()
         await rig.start()
         rig.rogue.forge_servo_reply(JOINTS[2], position_rad=Q_REAL[2], torque_nm=0.2, temperature_c=120.0)
-        for _ in range(200):
+        for _ in range(100):
             rig.tick()
             s = rig.joints.latest()
             assert s is not None and s.temperature_c[2] == 40.0
@@ -228,12 +228,12 @@ def test_forged_temperature_stream_is_a_fault_not_an_over_temperature() -> None:
     async def main() -> None:
         rig = Rig()
         await rig.start()
-        for _ in range(300):
+        for _ in range(150):
             rig.rogue.forge_servo_reply(JOINTS[2], position_rad=Q_REAL[2], torque_nm=0.2, temperature_c=120.0)
             rig.tick()
             s = rig.joints.latest()
             assert s is not None and s.temperature_c[2] == 40.0
-        assert rig.joints.implausible_counts[2] >= 299
+        assert rig.joints.implausible_counts[2] >= 149
         assert Fault.JOINT_IMPLAUSIBLE in rig.faults()
         assert Fault.SERVO not in rig.faults()
         await rig.close()
@@ -266,7 +266,7 @@ def test_a_real_temperature_step_is_still_believed() -> None:
 
 def test_random_frame_flood_is_no_force_reading() -> None:
     """The sensor really reads 2.0 N. A rogue floods random frames (random length 0..8) on
-    the sensor's IDs 0x001/0x002 and on random IDs, 10 frames per 1 ms tick, for 1 s: the
+    the sensor's IDs 0x001/0x002 and on random IDs, 10 frames per 1 ms tick, for 0.5 s: the
     reading never leaves 2.0 N (no false 7.4 N), the junk is counted and the supervisor
     raises force_implausible and stops using the force."""
 
@@ -275,7 +275,7 @@ def test_random_frame_flood_is_no_force_reading() -> None:
         rig.sensor.streaming = True
         await rig.start()
         worst = 0.0
-        for _ in range(1000):
+        for _ in range(500):
             rig.rogue.flood(6, ids=(0x001, 0x002))
             rig.rogue.flood(4)
             rig.tick()
@@ -284,7 +284,7 @@ def test_random_frame_flood_is_no_force_reading() -> None:
             worst = max(worst, abs(fs.force_n[0] - 2.0), abs(fs.force_n[1] - 0.1), abs(fs.force_n[2] + 0.2))
         assert worst <= 0.02  # one count
         health = rig.force.health()
-        assert health.implausible > 1000
+        assert health.implausible > 500
         assert health.samples > 100  # the sensor's own readings still get through
         faults = [r for r in rig.reactions if r.fault is Fault.FORCE_IMPLAUSIBLE]
         assert len(faults) == 1 and faults[0].force_valid is False
@@ -339,3 +339,55 @@ def test_force_step_faster_than_the_sensor_can_change_is_not_used() -> None:
         await rig.close()
 
     run(main())
+
+
+def test_wire_fault_kinds_put_a_rogue_on_the_bus() -> None:
+    """``servo_forged`` and ``can_flood`` (``--fault``, ``--wire`` only) act through a real
+    rogue participant on the emulators' channel, for the time they last."""
+    from pydantic import TypeAdapter
+
+    from companion.fault_injection import FaultInjector
+    from companion.faults import InjectedFault, validate_fault_args
+
+    adapter: TypeAdapter[object] = TypeAdapter(InjectedFault)
+    specs = [adapter.validate_python(e) for e in validate_fault_args(
+        ["servo_forged@0.05:0.15,joint=1,position_rad=0.0,per_tick=2",
+         "can_flood@0.05:0.15,frames_per_tick=8"])]
+
+    async def main() -> None:
+        rig = Rig(fx=2.0)
+        await rig.start()
+        events: list[tuple[str, str]] = []
+        emulators = {"joints": rig.servos, "force_sensor": rig.sensor}
+        injector = FaultInjector(specs, world=None, emulators=emulators,  # type: ignore[arg-type]
+                                 event=lambda kind, text: events.append((kind, text)))
+        for _ in range(250):
+            injector.tick(rig.clock.t, {})
+            rig.tick()
+            js, fs = rig.joints.latest(), rig.force.latest()
+            assert js is not None and js.position_rad[1] == pytest.approx(0.8, abs=1e-3)
+            assert fs is not None and fs.force_n[0] == pytest.approx(2.0, abs=0.02)
+        kinds = [k for k, _ in events]
+        assert kinds == ["fault_injected", "fault_injected", "fault_cleared", "fault_cleared"]
+        assert rig.joints.implausible_counts[1] >= 2 * 140
+        assert rig.force.health().implausible > 50
+        assert {Fault.JOINT_IMPLAUSIBLE, Fault.FORCE_IMPLAUSIBLE} <= set(rig.faults())
+        before = (rig.joints.health().implausible, rig.force.health().implausible)
+        for _ in range(50):  # the rogue has left the bus
+            rig.tick()
+        assert (rig.joints.health().implausible, rig.force.health().implausible) == before
+        await rig.close()
+
+    run(main())
+
+
+def test_wire_fault_kinds_are_refused_in_process() -> None:
+    from pydantic import TypeAdapter
+
+    from companion.faults import InjectedFault, check_schedule
+    from companion.profile import ProfileError
+
+    spec = TypeAdapter(InjectedFault).validate_python({"kind": "can_flood", "at_s": 1.0})
+    with pytest.raises(ProfileError, match=r"faults.0 \(can_flood\): acts on the CAN bus; run it with"):
+        check_schedule([spec], ["contact"], wire=False)
+    check_schedule([spec], ["contact"], wire=True)

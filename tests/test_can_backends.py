@@ -255,7 +255,9 @@ def test_error_code_and_over_temperature_are_reported() -> None:
                 await act.enable()
                 emu.inject_error(1, 2)
                 emu.set_temperature(0, 95.0)  # above the default 80 °C limit
-                await cycles(act, (0.0, 0.0), 5)
+                # a step faster than a winding heats is believed once every reply confirmed
+                # it for temperature_confirm_s (20 ms): 15 cycles take >= 45 ms
+                await cycles(act, (0.0, 0.0), 15)
                 s = act.latest()
                 assert s is not None
                 assert s.error_code == (0, 2)

@@ -113,7 +113,7 @@ def test_reply_by_hand() -> None:
     assert r.error_code == 7
 
 
-@pytest.mark.parametrize("length", [0, 1, 6, 7, 9])
+@pytest.mark.parametrize("length", [0, 1, 5, 9])  # 6 and 7: shorter firmware replies (test_can_details)
 def test_reply_wrong_length_raises_codec_error(length: int) -> None:
     with pytest.raises(CanCodecError) as info:
         decode_reply(bytes(length), AK80_9)
