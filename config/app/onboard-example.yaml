@@ -13,11 +13,18 @@ devices:
     backend: can
     interface: socketcan
     channel: can0
+    # can_id 1..127; model sets the MIT ranges and the temperature byte's offset (40 for the
+    # shipped models: check a cold servo reads the room temperature, else set
+    # temperature_offset_c, e.g. 0 for firmware that sends plain degC); max_speed_rad_s: the
+    # fastest a joint really turns (replies implying more are not believed; default the
+    # model's 50 rad/s range)
     servos:
       - {can_id: 11, model: AK80-9, direction: 1}
       - {can_id: 12, model: AK80-9, direction: 1}
       - {can_id: 13, model: AK80-9, direction: 1}
-  force_sensor: {backend: can, interface: socketcan, channel: can0, dbc: /opt/companion/config/can/robotous_rft.dbc}
+  # rate_hz: the RFT's configured output rate (default 200 Hz); readings arriving faster are not believed
+  force_sensor: {backend: can, interface: socketcan, channel: can0, dbc: /opt/companion/config/can/robotous_rft.dbc,
+                 rate_hz: 200}
 platform:
   output_mode: attitude       # PX4 >= 1.14 and ArduPilot take attitude + thrust, not torques
   rate_hz: 250.0
