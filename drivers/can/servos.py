@@ -211,6 +211,7 @@ class CanJointActuators(AsyncDevice):
         self._commanded = [False] * n  # a torque command went out since enable()
         self._implausible = [0] * n
         self._implausible_streak = [0] * n
+        self._fresh = [True] * n  # no believed reply to compare the next one with
         self._timing_allowance_s = timing_allowance_s
         self._torque_tolerance = torque_tolerance
         self._temperature_confirm_s = temperature_confirm_s
@@ -328,6 +329,9 @@ class CanJointActuators(AsyncDevice):
         """Set the servo's current position as its encoder zero (setup step, not per cycle)."""
         self._require_open()
         joint = self.joints[joint_index]
+        # the encoder steps to 0: the next reply is no jump, and starts a new unwrapping
+        self._unwrap[joint_index].reset()
+        self._fresh[joint_index] = True
         self._link.send_nowait(joint.can_id, ZERO_POSITION)
         await asyncio.sleep(0.01)
 
@@ -409,6 +413,7 @@ class CanJointActuators(AsyncDevice):
             return
         temp = self._believed_temperature(i, now, temp)
         self._implausible_streak[i] = 0
+        self._fresh[i] = False
         self._unwrap[i].accept(p_motor)
         self._pos[i] = pos
         self._vel[i] = vel
@@ -481,7 +486,7 @@ class CanJointActuators(AsyncDevice):
         vmax = self._vmax[i]
         if abs(vel) > vmax + self._v_step2[i]:
             return f"velocity {vel:+.2f} rad/s beyond the joint's {vmax:g} rad/s"
-        if self._stamp[i] != -math.inf:
+        if not self._fresh[i]:
             dt = max(now - self._stamp[i], 0.0) + self._timing_allowance_s
             jump = abs(pos - self._pos[i])
             if jump > vmax * dt + self._p_step2[i]:
