@@ -391,3 +391,34 @@ def test_wire_fault_kinds_are_refused_in_process() -> None:
     with pytest.raises(ProfileError, match=r"faults.0 \(can_flood\): acts on the CAN bus; run it with"):
         check_schedule([spec], ["contact"], wire=False)
     check_schedule([spec], ["contact"], wire=True)
+
+
+def _health(t: float, joint_implausible: int, force_implausible: int = 0) -> HealthSample:
+    return HealthSample(
+        t_s=t, link_ok=True, telemetry_seq=None, armed=True, mode=FlightMode.OFFBOARD,
+        commanding_platform=True, battery_v=16.0, position_m=None, force_seq=None, force_n=math.nan,
+        arm_active=False, joint_reply_age_s=(0.0,) * 3, joint_error_code=(0,) * 3,
+        joint_temperature_c=(40.0,) * 3, arm_missed_periods=0,
+        joint_implausible=joint_implausible, force_implausible=force_implausible)
+
+
+def test_the_supervisor_needs_a_run_not_a_sample() -> None:
+    """Defaults: 5 within 0.1 s. One implausible sample every 30 ms (33/s) for 3 s drains
+    away and is no fault; a burst of 5 is."""
+    cfg = SafetyCfg()
+    assert (cfg.implausible_count, cfg.implausible_window_s) == (5, 0.1)
+    sup = SafetySupervisor(cfg, [80.0] * 3)
+    count, reactions = 0, []
+    for k in range(3000):
+        t = k * 0.001
+        if k % 30 == 0:
+            count += 1
+        reactions += sup.check(_health(t, count))
+    assert reactions == [] and count == 100
+    reactions += sup.check(_health(3.0, count + 5))
+    assert [r.fault for r in reactions] == [Fault.JOINT_IMPLAUSIBLE]
+    assert "servo replies not believed: 105 so far" in reactions[0].reason
+    assert reactions[0].force_valid is True
+    force = sup.check(_health(3.001, count + 5, force_implausible=5))
+    assert [r.fault for r in force] == [Fault.FORCE_IMPLAUSIBLE] and force[0].force_valid is False
+    assert force[0].describe() == "force to zero, retract; then land"
