@@ -321,6 +321,10 @@ class SimJointActuators(AsyncDevice):
             return math.inf
         return self.world.t_s - self.world.joint_measurement.stamp_s[joint_index]
 
+    def implausible_total(self) -> int:
+        """The simulated device sends nothing unbelievable: always 0."""
+        return 0
+
     def health(self) -> DeviceHealth:
         """connected = open and every joint read within ``link_timeout_s`` (world clock);
         ``last_sample_age_s`` = age of the oldest joint's newest reading."""
@@ -419,6 +423,10 @@ class SimForceSensor(AsyncDevice):
                                m.torque_nm[2] - o[5]),
                 )
         return self._sample
+
+    def implausible_total(self) -> int:
+        """The simulated device sends nothing unbelievable: always 0."""
+        return 0
 
     def health(self) -> DeviceHealth:
         if not self._is_open:

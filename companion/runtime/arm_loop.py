@@ -82,6 +82,8 @@ class ArmInputs:
     joints: JointSample | None
     force: ForceSample | None
     joint_reply_age_s: tuple[float, ...]
+    joint_implausible: int  # servo replies the driver did not believe, so far
+    force_implausible: int  # force readings the driver did not believe, so far
 
 
 @dataclass
@@ -100,6 +102,8 @@ class ArmDevices:
             j.latest(),
             self.force_sensor.latest(),
             tuple(j.reply_age_s(i) for i in range(j.joint_count)),
+            j.implausible_total(),
+            self.force_sensor.implausible_total(),
         )
 
 
@@ -292,6 +296,8 @@ class ArmLoop:
             joint_temperature_c=js.temperature_c,
             arm_missed_periods=self._missed_in_a_row,
             autopilot_decision=status.autopilot_decision,
+            joint_implausible=inputs.joint_implausible,
+            force_implausible=inputs.force_implausible,
         )
 
     def _apply(self, t: float, reaction: Reaction, js: JointSample | None) -> None:
