@@ -90,8 +90,8 @@ def install(
     root = Path(os.path.abspath(root))
     if not root.is_dir():
         raise InstallError(f"--root: '{root}' is not a folder")
-    exec_start = _exec_path(root, exec_path)
     src = _profile_source(profile)
+    exec_start = _exec_path(root, exec_path)
     sd = systemd_dir()
     done: list[str] = []
     try:

@@ -167,17 +167,19 @@ def _mark_events(ax: object, events: list[_Event], labels: bool) -> None:
 
 
 def _plot_lines(ax: object, lines: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
-    """Measurements wide and in colour; setpoints over them, thin, black dashed: where they
-    agree the colour shows around and between the dashes, so neither hides the other."""
+    """Setpoints wide, grey, dashed, underneath; measurements thin and in colour on top:
+    where they agree the grey shows on both sides of the line, where the setpoint is
+    noisy (an attitude setpoint) the measurement still shows over it."""
     from matplotlib.axes import Axes
 
     assert isinstance(ax, Axes)
     refs = [ln for ln in lines if _group_key(ln[0].split(":")[-1]) != ln[0].split(":")[-1]]
     meas = [ln for ln in lines if ln not in refs]
-    for label, t, y in meas:
-        ax.plot(t, y.astype(float), label=label, lw=1.8, alpha=0.85, zorder=2)
     for label, t, y in refs:
-        ax.plot(t, y.astype(float), label=f"{label} (setpoint)", lw=0.9, ls=(0, (4, 3)), color="k", zorder=3)
+        ax.plot(t, y.astype(float), label=f"{label} (setpoint)", lw=2.4, ls=(0, (5, 2)), color="0.55",
+                zorder=2)
+    for label, t, y in meas:
+        ax.plot(t, y.astype(float), label=label, lw=0.9, zorder=3)
 
 
 def _save(fig: object, path: Path, title: str) -> Path:
@@ -248,8 +250,9 @@ def _force_figure(
     ax = axes[0]
     arm = log["/arm"]
     t = arm[_TIME_FIELD].astype(float)
-    ax.plot(t, arm["force_n"].astype(float), lw=1.8, color="tab:blue", label="measured (sensor)", zorder=2)
-    ax.plot(t, arm["force_sp_n"].astype(float), ls=(0, (4, 3)), color="k", lw=0.9, label="setpoint", zorder=4)
+    ax.plot(t, arm["force_sp_n"].astype(float), ls=(0, (5, 2)), color="0.45", lw=2.6, label="setpoint",
+            zorder=2)
+    ax.plot(t, arm["force_n"].astype(float), lw=0.9, color="tab:blue", label="measured (sensor)", zorder=4)
     truth = log.get("/sim/truth", {})
     if "force_n" in truth:
         ax.plot(truth[_TIME_FIELD].astype(float), truth["force_n"].astype(float), lw=0.8,
@@ -323,7 +326,7 @@ def plot_log(log_path: Path | str, out_dir: Path | str, mission: str | None = No
 
     One figure per topic with numeric fields, one subplot per field group (a field and its
     reference share a subplot: ``x`` with ``x_sp``/``x_ref``/``x_des``/``x_cmd``, the reference
-    black dashed under the solid measurement), y axes labelled with the unit of the field,
+    wide grey dashed under the thin measurement), y axes labelled with the unit of the field,
     at most :data:`MAX_FIELDS_PER_FIGURE` subplots per figure (more give ``<topic>_2.png``,
     ...). A flight log of the app also gives ``timing.png`` (one panel per loop) and
     ``force.png`` (measured, true and setpoint force with the mission's ``max_force_n``, from
