@@ -263,7 +263,7 @@ def _force_figure(
     ax.set_ylabel("force on the wall [N]")
     ax.set_xlabel("mission time t [s]")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper left", fontsize="small")
+    ax.legend(loc="center right", fontsize="small")
     note = "" if limits else " (limits unknown: no summary.json with the mission beside the log)"
     return _save(fig, path, f"contact force{note}")
 
