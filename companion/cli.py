@@ -148,13 +148,18 @@ def _controllers(args: argparse.Namespace, profile: StudyProfile) -> list[str]:
 def run_scenario(args: argparse.Namespace) -> int:
     if args.scenario == "faults":
         from companion.fault_matrix import run_matrix_command
-        from companion.run_dirs import RunDirError, claim_run_dir
+        from companion.run_dirs import RunDirError, claim_run_dir, discard_if_unused
 
+        existed = args.out is not None and Path(args.out).exists()
+        base = Path("runs") / "faults"
         try:
-            with claim_run_dir(args.out, Path("runs") / "faults", FAULTS_MARKERS) as out_dir:
-                return run_matrix_command(out_dir, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
+            with claim_run_dir(args.out, base, FAULTS_MARKERS) as out_dir:
+                code = run_matrix_command(out_dir, list(args.overrides), quiet=args.quiet, jobs=args.jobs)
         except RunDirError as err:
             return _fail([str(err)])
+        if code == EXIT_USAGE and not existed:  # bad options: nothing written, no folder left
+            discard_if_unused(out_dir, base)
+        return code
     overrides = list(args.overrides)
     if args.seed is not None:
         if args.seed < 0:

@@ -120,6 +120,21 @@ def claim_run_dir(
         os.close(fd)  # releases the lock; the (empty-pid) file stays, harmless
 
 
+def discard_if_unused(path: Path, base: Path) -> None:
+    """Remove a run folder that holds nothing but its lock (a run refused for bad input
+    after the folder was claimed), and ``base/latest`` if it points there."""
+    try:
+        if {p.name for p in path.iterdir()} - {LOCK}:
+            return
+        (path / LOCK).unlink(missing_ok=True)
+        path.rmdir()
+        link = base / LATEST
+        if link.is_symlink() and not link.exists():
+            link.unlink()
+    except OSError:
+        return
+
+
 def write_json_atomic(path: Path, data: Any) -> None:
     """Write ``data`` as JSON to ``path`` via a temporary file + fsync + rename.
 
