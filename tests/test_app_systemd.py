@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from companion.recorder import read_log
 
@@ -32,6 +33,9 @@ def _holding(log_path: Path, force_n: float = 2.9, for_s: float = 0.5) -> bool:
     return bool(t.size) and float(t[-1] - t[0]) >= for_s
 
 
+# real time: the watchdog cadence is a wall-clock property of the running app, which a
+# loaded machine cannot keep (CI runs it with -m realtime)
+@pytest.mark.realtime
 def test_notify_watchdog_and_sigterm_mid_contact(tmp_path: Path) -> None:
     sock_path = tmp_path / "notify.sock"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)

@@ -313,12 +313,10 @@ def test_append_is_cheap_and_does_no_io(tmp_path: Path) -> None:
     ch = rec.channel("/arm/joints", ["q1", "q2", "q3", "q4", "q5", "q6"])
     size = path.stat().st_size
     n = 20_000
-    t0 = time.perf_counter()
     for i in range(n):
         ch.append(i * 1e-3, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
-    per_call_us = (time.perf_counter() - t0) / n * 1e6
-    assert path.stat().st_size == size  # nothing written by the hot path
-    assert per_call_us < 20.0  # typically ~0.3 µs; generous for loaded CI machines
+    # nothing written by the hot path (its speed is a bench/ measurement, not asserted here)
+    assert path.stat().st_size == size
     rec.close()
     assert len(read_log(path)["/arm/joints"]["q6"]) == n
 
