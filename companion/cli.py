@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     sc.add_argument("--quiet", action="store_true", help="no progress bar")
     sc.add_argument("--jobs", type=int, default=1, help="faults: flights run at a time (processes)")
+    from companion.tuning.cli import add_commands
+
+    add_commands(sub)  # tune, campaign
     return parser
 
 
@@ -183,6 +186,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "scenario":
         return run_scenario(args)
+    if args.command in ("tune", "campaign"):
+        from companion.tuning.cli import handle
+
+        return handle(args, list(sys.argv[1:] if argv is None else argv))
     if args.command == "run":
         return run_flight(args, args.run_profile, sim=False)
     if args.command == "check":
