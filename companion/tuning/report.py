@@ -132,14 +132,14 @@ def _tune_figures(study: Any, spec: Any, complete: list[Any], front: set[int], o
         ys = [t.values[i] for t in complete]
         ax.plot(xs, ys, "o", ms=4, label="complete")
         if ys:
-            ax.plot(xs, np.minimum.accumulate(ys), "-", label="best so far")
+            ax.plot(xs, np.minimum.accumulate(ys), "-", drawstyle="steps-post", label="best so far")
         pruned = [t for t in study.get_trials(deepcopy=False) if t.state.name == "PRUNED"]
         for t in pruned:
             runs = t.user_attrs.get("runs") or []
             if runs:
                 ax.plot([t.number], [max(r[name] for r in runs)], "x", color="grey", ms=4)
         ax.set_ylabel(METRICS.get(name, name), fontsize=8)
-        ax.set_yscale("log" if ys and min(ys) > 0 else "linear")
+        ax.set_yscale("log" if ys and min(ys) > 0 and max(ys) / min(ys) > 20 else "linear")
         ax.grid(True, alpha=0.3)
     axes[0][0].set_title(
         f"{study.study_name}: {spec.aggregate} over {len(spec.conditions.runs)} runs "

@@ -108,16 +108,26 @@ def _quiet_optuna() -> None:
 
 def _storage(spec: TuneSpec) -> Any:
     import optuna
+    import sqlalchemy.exc
 
     _quiet_optuna()
-
-    return optuna.storages.RDBStorage(
-        spec.storage,
-        engine_kwargs=_engine_kwargs(spec.storage),
-        heartbeat_interval=spec.heartbeat_s,
-        grace_period=3 * spec.heartbeat_s,
-        heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1),
-    )
+    for attempt in range(3):
+        try:
+            return optuna.storages.RDBStorage(
+                spec.storage,
+                engine_kwargs=_engine_kwargs(spec.storage),
+                heartbeat_interval=spec.heartbeat_s,
+                grace_period=3 * spec.heartbeat_s,
+                heartbeat_stale_trial_callback=optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry=1),
+            )
+        except sqlalchemy.exc.SQLAlchemyError as err:
+            # two workers starting at once on an empty database both create the tables:
+            # the loser's CREATE fails, and the tables are there when it tries again
+            if attempt == 2:
+                url = _safe(spec.storage)
+                raise StorageError(f"--storage: cannot use '{url}': {_first_line(err)}") from err
+            time.sleep(1.0 + attempt)
+    raise AssertionError("unreachable")
 
 
 def _engine_kwargs(url: str) -> dict[str, Any]:
