@@ -23,8 +23,11 @@ from companion.tuning.tune import _dominated, aggregate  # noqa: E402
 
 # paper-arm in 0.6 s: approach to 0.2 s, force ramp to 0.4 s, hold to 0.6 s
 SHORT = [
-    "scenario.duration_s=0.6", "scenario.approach.end_s=0.2", "scenario.contact.ramp_start_s=0.2",
-    "scenario.contact.ramp_end_s=0.4", "scenario.contact.hold_end_s=0.6",
+    "scenario.duration_s=0.6",
+    "scenario.approach.end_s=0.2",
+    "scenario.contact.ramp_start_s=0.2",
+    "scenario.contact.ramp_end_s=0.4",
+    "scenario.contact.hold_end_s=0.6",
 ]
 SET = [a for kv in SHORT for a in ("--set", kv)]
 
@@ -62,18 +65,30 @@ def target():
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("parameters:\n  arm.impedance.dampng_n_s_m: {low: 1.0, high: 2.0}\n",
-         "parameters.arm.impedance.dampng_n_s_m: no such profile key"),
-        ("parameters:\n  arm.impedance.damping_n_s_m: {low: 5.0, high: 5.0}\n",
-         "parameters.arm.impedance.damping_n_s_m: empty range"),
-        ("parameters:\n  arm.impedance.damping_n_s_m: {low: 0.0, high: 5.0, log: true}\n",
-         "parameters.arm.impedance.damping_n_s_m.low: a log range needs low > 0"),
-        ("parameters:\n  arm.impedance.damping_n_s_m: {low: -5.0, high: 5.0}\n",
-         "parameters.arm.impedance.damping_n_s_m.low: arm.impedance.damping_n_s_m: Input should be greater than 0"),
-        ("parameters:\n  arm.joint1.surface.mu1: {low: 1.5, high: 3}\n",
-         "parameters.arm.joint1.surface.mu1.low: an integer field"),
-        ("parameters:\n  arm.impedance.damping_n_s_m: {low: 1.0, high: 5.0, scale: log}\n",
-         "parameters.arm.impedance.damping_n_s_m.scale: unknown field"),
+        (
+            "parameters:\n  arm.impedance.dampng_n_s_m: {low: 1.0, high: 2.0}\n",
+            "parameters.arm.impedance.dampng_n_s_m: no such profile key",
+        ),
+        (
+            "parameters:\n  arm.impedance.damping_n_s_m: {low: 5.0, high: 5.0}\n",
+            "parameters.arm.impedance.damping_n_s_m: empty range",
+        ),
+        (
+            "parameters:\n  arm.impedance.damping_n_s_m: {low: 0.0, high: 5.0, log: true}\n",
+            "parameters.arm.impedance.damping_n_s_m.low: a log range needs low > 0",
+        ),
+        (
+            "parameters:\n  arm.impedance.damping_n_s_m: {low: -5.0, high: 5.0}\n",
+            "parameters.arm.impedance.damping_n_s_m.low: arm.impedance.damping_n_s_m: Input should be greater"
+        ),
+        (
+            "parameters:\n  arm.joint1.surface.mu1: {low: 1.5, high: 3}\n",
+            "parameters.arm.joint1.surface.mu1.low: an integer field",
+        ),
+        (
+            "parameters:\n  arm.impedance.damping_n_s_m: {low: 1.0, high: 5.0, scale: log}\n",
+            "parameters.arm.impedance.damping_n_s_m.scale: unknown field",
+        ),
         ("parameters: {}\n", "parameters: a mapping of at least one"),
     ],
 )
@@ -85,27 +100,43 @@ def test_a_bad_space_is_refused_with_the_field(tmp_path, target, text, expected)
 
 
 def test_space_kinds_follow_the_schema(tmp_path, target):
-    space = load_space(_write(tmp_path, "space.yaml", """
+    space = load_space(
+        _write(
+            tmp_path,
+            "space.yaml",
+            """
 parameters:
   arm.impedance.damping_n_s_m: {low: 100.0, high: 1500.0, log: true}
   arm.joint1.surface.mu1: {low: 1, high: 3, step: 2}
   scenario.controller: {choices: [rbfnn, ngftsmc]}
-"""), target)
+""",
+        ),
+        target,
+    )
     kinds = {p.key: p.kind for p in space.parameters}
-    assert kinds == {"arm.impedance.damping_n_s_m": "float", "arm.joint1.surface.mu1": "int",
-                     "scenario.controller": "categorical"}
+    assert kinds == {
+        "arm.impedance.damping_n_s_m": "float",
+        "arm.joint1.surface.mu1": "int",
+        "scenario.controller": "categorical",
+    }
     with pytest.raises(ProfileError, match=r"choices.1: scenario.controller"):
-        load_space(_write(tmp_path, "bad.yaml", "parameters:\n  scenario.controller: {choices: [rbfnn, pid]}\n"),
-                   target)
+        load_space(
+            _write(tmp_path, "bad.yaml", "parameters:\n  scenario.controller: {choices: [rbfnn, pid]}\n"),
+            target,
+        )
 
 
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("conditions:\n  - {plant.wall_stifness_n_m: 5000.0}\n",
-         "conditions.0.plant.wall_stifness_n_m: no such profile key"),
-        ("conditions:\n  - {name: neg, plant.wall_stiffness_n_m: -5.0}\n",
-         "condition neg: plant.wall_stiffness_n_m: Input should be greater than 0"),
+        (
+            "conditions:\n  - {plant.wall_stifness_n_m: 5000.0}\n",
+            "conditions.0.plant.wall_stifness_n_m: no such profile key",
+        ),
+        (
+            "conditions:\n  - {name: neg, plant.wall_stiffness_n_m: -5.0}\n",
+            "condition neg: plant.wall_stiffness_n_m: Input should be greater than 0",
+        ),
         ("seeds: 5-2\n", "seeds: empty range 5-2"),
         ("conditions:\n  - {scenario.seed: 3}\n", "the seed is set by seeds:"),
         ("grid:\n  plant.tool_mass_kg: []\n", "grid.plant.tool_mass_kg: a non-empty list"),
@@ -120,20 +151,34 @@ def test_bad_conditions_are_refused_with_the_field(tmp_path, target, text, expec
 
 
 def test_conditions_product_and_seeds(tmp_path, target):
-    cond = load_conditions(_write(tmp_path, "cond.yaml", """
+    cond = load_conditions(
+        _write(
+            tmp_path,
+            "cond.yaml",
+            """
 seeds: 1-3
 conditions:
   - {name: a}
   - {name: b, plant.tool_mass_kg: 0.1}
 grid:
   plant.wall_stiffness_n_m: [1000.0, 20000.0]
-"""), target)
+""",
+        ),
+        target,
+    )
     assert [c.name for c in cond.conditions] == [
-        "a:wall_stiffness_n_m=1000.0", "a:wall_stiffness_n_m=20000.0",
-        "b:wall_stiffness_n_m=1000.0", "b:wall_stiffness_n_m=20000.0"]
+        "a:wall_stiffness_n_m=1000.0",
+        "a:wall_stiffness_n_m=20000.0",
+        "b:wall_stiffness_n_m=1000.0",
+        "b:wall_stiffness_n_m=20000.0",
+    ]
     runs = cond.runs
     assert len(runs) == 12
-    assert runs[-1].values == {"plant.tool_mass_kg": 0.1, "plant.wall_stiffness_n_m": 20000.0, "scenario.seed": 3}
+    assert runs[-1].values == {
+        "plant.tool_mass_kg": 0.1,
+        "plant.wall_stiffness_n_m": 20000.0,
+        "scenario.seed": 3,
+    }
     assert parse_seeds("1,4-6", "--seeds") == (1, 4, 5, 6)
     assert load_conditions(None, target).runs[0].values == {"scenario.seed": 1}  # the profile's own seed
 
@@ -151,8 +196,24 @@ def test_tune_sqlite_end_to_end(tmp_path, capsys):
     space = _write(tmp_path, "space.yaml", SPACE)
     cond = _write(tmp_path, "cond.yaml", CONDITIONS)
     out = tmp_path / "run"
-    args = ["tune", "paper-arm", "--trials", "3", "--space", str(space), "--conditions", str(cond),
-            "--out", str(out), "--seed", "3", "--startup-trials", "2", "--quiet", *SET]
+    args = [
+        "tune",
+        "paper-arm",
+        "--trials",
+        "3",
+        "--space",
+        str(space),
+        "--conditions",
+        str(cond),
+        "--out",
+        str(out),
+        "--seed",
+        "3",
+        "--startup-trials",
+        "2",
+        "--quiet",
+        *SET,
+    ]
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert "best: trial" in printed
@@ -177,7 +238,9 @@ def test_tune_sqlite_end_to_end(tmp_path, capsys):
     # the overlay loads with include: after the profile it tunes
     from companion.profile import SCENARIO_DIR
 
-    scenario = _write(tmp_path, "tuned.yaml", f"include: [{SCENARIO_DIR / 'paper-arm.yaml'}, {out / 'best.yaml'}]\n")
+    scenario = _write(
+        tmp_path, "tuned.yaml", f"include: [{SCENARIO_DIR / 'paper-arm.yaml'}, {out / 'best.yaml'}]\n"
+    )
     tuned = load_study_profile(str(scenario))
     assert tuned.arm.impedance.damping_n_s_m == pytest.approx(best.params["arm.impedance.damping_n_s_m"])
     assert tuned.arm.task_x.reaching.alpha2 == pytest.approx(best.params["arm.task_x.reaching.alpha2"])
@@ -187,11 +250,16 @@ def test_tune_sqlite_end_to_end(tmp_path, capsys):
     study = optuna.load_study(study_name="paper-arm", storage=f"sqlite:///{out / 'study.db'}")
     assert len([t for t in study.get_trials() if t.state.name in ("COMPLETE", "PRUNED")]) >= 4
     # and another space on that study is refused: one line, the study untouched
-    other = _write(tmp_path, "other.yaml", "parameters:\n  arm.impedance.stiffness_n_m: {low: 100.0, high: 5000.0}\n")
+    other = _write(
+        tmp_path, "other.yaml", "parameters:\n  arm.impedance.stiffness_n_m: {low: 100.0, high: 5000.0}\n"
+    )
     before = len(study.get_trials())
     assert main([*args[:4], "--space", str(other), *args[6:]]) == 2
     assert "made with another space" in _one_error(capsys)
-    assert len(optuna.load_study(study_name="paper-arm", storage=f"sqlite:///{out / 'study.db'}").get_trials()) == before
+    assert (
+        len(optuna.load_study(study_name="paper-arm", storage=f"sqlite:///{out / 'study.db'}").get_trials())
+        == before
+    )
 
 
 def test_bad_space_writes_nothing(tmp_path, capsys):
@@ -207,8 +275,20 @@ def test_bad_conditions_value_on_the_command(tmp_path, capsys):
     space = _write(tmp_path, "space.yaml", SPACE)
     cond = _write(tmp_path, "cond.yaml", "conditions:\n  - {name: w, plant.wall_stiffness_n_m: 0.0}\n")
     out = tmp_path / "run"
-    rc = main(["tune", "paper-arm", "--trials", "2", "--space", str(space), "--conditions", str(cond),
-               "--out", str(out)])
+    rc = main(
+        [
+            "tune",
+            "paper-arm",
+            "--trials",
+            "2",
+            "--space",
+            str(space),
+            "--conditions",
+            str(cond),
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 2
     assert "condition w: plant.wall_stiffness_n_m" in _one_error(capsys)
     assert not out.exists()
@@ -223,19 +303,64 @@ def _free_port() -> int:
 def test_unreachable_storage_is_one_line(tmp_path, capsys):
     space = _write(tmp_path, "space.yaml", SPACE)
     url = f"postgresql://postgres@127.0.0.1:{_free_port()}/tune"
-    assert main(["tune", "paper-arm", "--trials", "2", "--space", str(space), "--storage", url,
-                 "--out", str(tmp_path / "run")]) == 2
+    assert (
+        main(
+            [
+                "tune",
+                "paper-arm",
+                "--trials",
+                "2",
+                "--space",
+                str(space),
+                "--storage",
+                url,
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     line = _one_error(capsys)
     assert line.startswith("companion: error: --storage: cannot reach 'postgresql://postgres@127.0.0.1:")
 
 
 def test_cmaes_takes_one_objective(tmp_path, capsys):
     space = _write(tmp_path, "space.yaml", SPACE)
-    assert main(["tune", "paper-arm", "--trials", "2", "--space", str(space), "--sampler", "cmaes",
-                 "--out", str(tmp_path / "run")]) == 2
+    assert (
+        main(
+            [
+                "tune",
+                "paper-arm",
+                "--trials",
+                "2",
+                "--space",
+                str(space),
+                "--sampler",
+                "cmaes",
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     assert "--sampler cmaes: one objective only" in _one_error(capsys)
-    assert main(["tune", "paper-arm", "--trials", "2", "--space", str(space), "--objectives", "position_error_m",
-                 "--out", str(tmp_path / "run")]) == 2
+    assert (
+        main(
+            [
+                "tune",
+                "paper-arm",
+                "--trials",
+                "2",
+                "--space",
+                str(space),
+                "--objectives",
+                "position_error_m",
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     assert "'position_error_m' is not a metric of scenario:paper-arm" in _one_error(capsys)
 
 
@@ -245,9 +370,33 @@ def test_tune_single_objective_cmaes_prunes(tmp_path, capsys):
     space = _write(tmp_path, "space.yaml", SPACE)
     cond = _write(tmp_path, "cond.yaml", "seeds: 1-3\n")
     out = tmp_path / "run"
-    assert main(["tune", "paper-arm", "--trials", "10", "--space", str(space), "--conditions", str(cond),
-                 "--sampler", "cmaes", "--objectives", "force_error_n", "--startup-trials", "3", "--seed", "1",
-                 "--out", str(out), "--quiet", *SET]) == 0
+    assert (
+        main(
+            [
+                "tune",
+                "paper-arm",
+                "--trials",
+                "10",
+                "--space",
+                str(space),
+                "--conditions",
+                str(cond),
+                "--sampler",
+                "cmaes",
+                "--objectives",
+                "force_error_n",
+                "--startup-trials",
+                "3",
+                "--seed",
+                "1",
+                "--out",
+                str(out),
+                "--quiet",
+                *SET,
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     study = optuna.load_study(study_name="paper-arm", storage=f"sqlite:///{out / 'study.db'}")
     for t in study.get_trials():
