@@ -78,7 +78,7 @@ def read_results(path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def prepare_out(out: Path, ident: dict[str, Any]) -> None:
+def prepare_out(out: Path, ident: dict[str, Any], write: bool = True) -> None:
     if out.exists() and not out.is_dir():
         raise CampaignDirError(f"--out: '{out}' exists and is not a folder")
     meta = out / "campaign.json"
@@ -92,8 +92,9 @@ def prepare_out(out: Path, ident: dict[str, Any]) -> None:
                 f"--out: '{out}' holds another campaign (target, profile or conditions "
                 "differ); choose another --out"
             )
-    out.mkdir(parents=True, exist_ok=True)
-    meta.write_text(json.dumps(ident, indent=2) + "\n")
+    if write:
+        out.mkdir(parents=True, exist_ok=True)
+        meta.write_text(json.dumps(ident, indent=2) + "\n")
 
 
 def connect(scheduler: str | None, workers: int) -> tuple[Any, Any]:
@@ -129,7 +130,7 @@ def run_campaign(
     from distributed import as_completed
 
     ident = identity(target, conditions)
-    prepare_out(out, ident)
+    prepare_out(out, ident, write=False)
     results_path = out / RESULTS
     wanted = {r.run_id: r for r in conditions.runs}
     done = {r["run"] for r in read_results(results_path) if "error" not in r}
@@ -139,6 +140,7 @@ def run_campaign(
     if pending:
         client, cluster = connect(scheduler, workers)
         try:
+            prepare_out(out, ident)  # only once the scheduler answered
             n_workers = len(client.scheduler_info().get("workers", {}))
             if not quiet:
                 print(
@@ -171,6 +173,7 @@ def run_campaign(
             client.close()
             if cluster is not None:
                 cluster.close()
+    prepare_out(out, ident)
     wall_s = time.monotonic() - started
     latest: dict[str, dict[str, Any]] = {}
     for rec in read_results(results_path):  # a success wins over an earlier error of the same run
