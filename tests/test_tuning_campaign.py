@@ -51,12 +51,9 @@ def test_campaign_on_two_dask_workers_resumes(tmp_path, capsys):
     assert main(args) == 0
     printed = capsys.readouterr().out
     records = read_results(out / "results.jsonl")
-    assert sorted(r["run"] for r in records) == [
-        "soft-wall/seed1",
-        "soft-wall/seed2",
-        "nominal/seed1",
-        "nominal/seed2",
-    ]
+    assert sorted(r["run"] for r in records) == sorted(
+        ["soft-wall/seed1", "soft-wall/seed2", "nominal/seed1", "nominal/seed2"]
+    )
     assert len({r["worker_pid"] for r in records}) == 2  # both worker processes flew
     assert all(not r["failed"] and r["force_error_n"] < 1.0 for r in records)  # real runs, no penalty
     summary = json.loads((out / "summary.json").read_text())

@@ -157,7 +157,8 @@ def _trials(url: str, study: str) -> list[Any]:
     return optuna.load_study(study_name=study, storage=url).get_trials()
 
 
-@pytest.mark.timeout(900)  # two processes of real runs on a shared two-core machine
+@pytest.mark.slow  # two processes of real runs: 91 s on the loaded two-core machine
+@pytest.mark.timeout(900)
 def test_two_workers_share_one_postgres_study(tmp_path, pg_url):
     a = _worker(tmp_path, pg_url, "shared", 4, "a")
     b = _worker(tmp_path, pg_url, "shared", 4, "b")
