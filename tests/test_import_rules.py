@@ -136,13 +136,14 @@ def test_the_pure_pieces_import_no_io(target: Path) -> None:
     assert not problems, "\n".join(problems)
 
 
-def test_only_the_runtime_and_the_studies_import_the_app() -> None:
+def test_only_the_runtime_the_studies_and_tuning_import_the_app() -> None:
     offenders = [
         str(p.relative_to(ROOT))
         for p in sorted((ROOT / "companion").rglob("*.py"))
         if any(n.startswith("companion.runtime") for n in _imports(p))
         and not p.is_relative_to(ROOT / "companion" / "runtime")
         and not p.is_relative_to(ROOT / "companion" / "study")
+        and not p.is_relative_to(ROOT / "companion" / "tuning")
         and p.name != "cli.py"
     ]
     assert offenders == []
