@@ -42,6 +42,12 @@ class SimDevice(Strict):
     backend: Literal["sim"]
 
 
+class SimAutopilotDevice(SimDevice):
+    signing_key_file: str | None = Field(
+        None, description="with --wire: MAVLink 2 signing key (32 raw bytes or 64 hex digits) of "
+        "the vehicle emulator and the driver; unsigned, wrongly signed and replayed frames are refused")
+
+
 class MavlinkDevice(Strict):
     backend: Literal["mavlink"]
     url: str = Field(description="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD")
@@ -81,7 +87,7 @@ class CanForceDevice(Strict):
     dbc: str = Field("config/can/robotous_rft.dbc", description="DBC file of the sensor's frames")
 
 
-AutopilotDevice = Annotated[SimDevice | MavlinkDevice, Field(discriminator="backend")]
+AutopilotDevice = Annotated[SimAutopilotDevice | MavlinkDevice, Field(discriminator="backend")]
 JointsDevice = Annotated[SimDevice | CanJointsDevice, Field(discriminator="backend")]
 ForceDevice = Annotated[SimDevice | CanForceDevice, Field(discriminator="backend")]
 
@@ -127,6 +133,7 @@ class SafetyReactions(Strict):
     loop_overrun: PlatformChoice = "on_stop"
     battery_low: PlatformChoice = "land"
     geofence: PlatformChoice = "hold"
+    telemetry_implausible: Literal["land", "hold"] = "hold"
 
 
 class GeofenceCfg(Strict):
@@ -142,6 +149,29 @@ class GeofenceCfg(Strict):
                 raise ValueError(
                     f"{name}: min_m must be below max_m, got {self.min_m[axis]} >= {self.max_m[axis]}")
         return self
+
+
+class TelemetryPlausibilityCfg(Strict):
+    """What the vehicle can physically do between two telemetry samples (the MAVLink
+    driver refuses a state beyond it: drivers/mavlink/plausibility.py) and when refusals
+    become the ``telemetry_implausible`` fault."""
+
+    enabled: bool = True
+    max_rate_rad_s: float = _f(6.0, unit="rad/s", gt=0.5, le=50.0,
+                               doc="body rate (PX4 MC_ROLLRATE_MAX default 220 deg/s = 3.8 rad/s)")
+    max_angular_accel_rad_s2: float = _f(300.0, unit="rad/s^2", gt=1.0, le=10_000.0,
+                                         doc="max torque / inertia: 6 N m / 0.032 kg m^2 = 190")
+    max_speed_m_s: float = _f(15.0, unit="m/s", gt=0.5, le=100.0, doc="PX4 MPC_XY_VEL_MAX default 12 m/s")
+    max_accel_m_s2: float = _f(40.0, unit="m/s^2", gt=1.0, le=500.0,
+                               doc="max thrust / mass + g: 60 N / 2.32 kg + 9.81 = 36")
+    attitude_margin_rad: float = _f(0.05, unit="rad", gt=0.0, le=0.5, doc="noise and jitter allowance")
+    rate_margin_rad_s: float = _f(0.5, unit="rad/s", gt=0.0, le=10.0, doc="noise and jitter allowance")
+    position_margin_m: float = _f(0.05, unit="m", gt=0.0, le=1.0, doc="noise and jitter allowance")
+    velocity_margin_m_s: float = _f(0.3, unit="m/s", gt=0.0, le=5.0, doc="noise and jitter allowance")
+    implausible_run: int = _f(5, unit="samples", ge=1, le=10_000, doc="refused in a row: the fault")
+    implausible_count: int = _f(20, unit="samples", ge=1, le=100_000,
+                                doc="refused within implausible_window_s: the fault")
+    implausible_window_s: float = _f(0.5, unit="s", gt=0.0, le=60.0)
 
 
 class SafetyCfg(Strict):
@@ -168,6 +198,9 @@ class SafetyCfg(Strict):
     overrun_streak: int = _f(5, unit="periods", ge=1, le=10_000, doc="arm periods missed in a row")
     battery_min_v: float = _f(14.0, unit="V", ge=0.0, le=100.0, doc="0 = no check")
     battery_low_s: float = _f(0.5, unit="s", ge=0.0, le=60.0, doc="below battery_min_v this long")
+    airborne_height_m: float = _f(0.3, unit="m", gt=0.0, le=10.0,
+                                  doc="climbed this far since arming: a disarm is unexpected_disarm")
+    telemetry: TelemetryPlausibilityCfg = TelemetryPlausibilityCfg()
     geofence: GeofenceCfg = GeofenceCfg()
     reactions: SafetyReactions = SafetyReactions()
 

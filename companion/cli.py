@@ -260,10 +260,11 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
         notifier=Notifier.from_environment(),
     )
     from companion.app import LogDirError
+    from companion.drivers.base import DriverConfigError
 
     try:
         summary = run_app(profile, mission, options)  # type: ignore[arg-type]
-    except LogDirError as err:
+    except (LogDirError, DriverConfigError) as err:  # e.g. an unreadable signing key: nothing armed
         return _fail([str(err)])
     keys = (
         "mission",

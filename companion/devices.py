@@ -110,8 +110,16 @@ def build_world(profile: AppProfile) -> SimWorld:
 def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
              ) -> Autopilot:
     from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
+    from companion.drivers.mavlink.plausibility import PlausibilityLimits
 
     rate = device.telemetry_rate_hz
+    tp = profile.safety.telemetry
+    limits = PlausibilityLimits(
+        max_rate_rad_s=tp.max_rate_rad_s, max_angular_accel_rad_s2=tp.max_angular_accel_rad_s2,
+        max_speed_m_s=tp.max_speed_m_s, max_accel_m_s2=tp.max_accel_m_s2,
+        attitude_margin_rad=tp.attitude_margin_rad, rate_margin_rad_s=tp.rate_margin_rad_s,
+        position_margin_m=tp.position_margin_m, velocity_margin_m_s=tp.velocity_margin_m_s,
+        enabled=tp.enabled)
     rates = {"ATTITUDE": rate, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": rate, "SYS_STATUS": 2.0}
     config = MavlinkConfig(
         url=device.url,
@@ -123,6 +131,7 @@ def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], flo
         max_thrust_n=profile.vehicle.platform.max_thrust_n,
         signing_key_file=device.signing_key_file,
         message_rates_hz=rates,
+        plausibility=limits,
     )
     autopilot: Autopilot = MavlinkAutopilot(config, field_prefix="devices.autopilot", clock=clock)
     return autopilot
@@ -177,10 +186,14 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         autopilot = SimAutopilot(sim_world, stream_hz=stream_hz)
         description["autopilot"] = "sim (in-process)"
     elif isinstance(d.autopilot, SimDevice):
+        from companion.drivers.mavlink.autopilot import load_signing_key
         from companion.sim.vehicle_emulator import VehicleEmulator
 
         assert profile.sim is not None  # a sim device has a sim world
         physics_hz = profile.sim.physics_rate_hz
+        key_file = getattr(d.autopilot, "signing_key_file", None)
+        # both ends hold the key: the emulator refuses unsigned, wrongly signed, replayed frames
+        key = None if key_file is None else load_signing_key(key_file, "devices.autopilot.signing_key_file")
         port = _free_udp_port()
         emulator = VehicleEmulator(
             sim_world.platform_port,
@@ -190,6 +203,8 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
             physics_hz=physics_hz,  # one emulator step per world step: the world's clock
             fc_params=sim_world.flight_controller.params,
             estimate=lambda: _pose_sensor_reading(sim_world),  # the sensor model, as in-process
+            signing_key=key,
+            signing_required=key is not None,
         )
         # the emulator's flight controller steps the world; the app's physics loop drives it
         physics_step = _mavlink_lockstep(emulator)
@@ -200,9 +215,10 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         # serial link carries ATTITUDE and LOCAL_POSITION_NED at 250 Hz too)
         stream_hz = profile.sensors.pose_stream_hz or 250.0
         wire_device = MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}",
-                                    telemetry_rate_hz=stream_hz)
+                                    telemetry_rate_hz=stream_hz, signing_key_file=key_file)
         autopilot = _mavlink(wire_device, profile, clock=world_clock)
-        description["autopilot"] = f"mavlink driver <-> PX4 vehicle emulator on udp 127.0.0.1:{port}"
+        description["autopilot"] = (f"mavlink driver <-> PX4 vehicle emulator on udp 127.0.0.1:{port}"
+                                    + (" (signed)" if key is not None else ""))
         mavlink_drivers.append(autopilot)
     else:
         assert isinstance(d.autopilot, MavlinkDevice)

@@ -14,7 +14,18 @@ Rules (thresholds from ``safety:`` in the app profile, :class:`SafetyCfg`):
   ``link_loss_action_after_s`` to hold or land (as configured);
 * ``pilot_takeover``: armed, the companion flying the platform, and the autopilot leaves
   offboard after having been in it -> force to zero, the arm folded; never command the
-  platform again;
+  platform again. With the driver's last request (``commanded_modes``/``commanded_seq``):
+  also any armed mode that is not the one the companion last asked for, once the asked
+  mode had been reported (a pilot's switch during a hold or a landing too);
+* ``unexpected_disarm``: the companion's last request was "armed", the vehicle had
+  climbed ``airborne_height_m`` above where it armed, and it reports disarmed outside a
+  LAND the companion asked for or the autopilot reports -> force to zero, the arm folded;
+  the platform is nobody's to command (PILOT);
+* ``telemetry_implausible``: the driver refused ``telemetry.implausible_run`` vehicle
+  states in a row as physically impossible, or ``telemetry.implausible_count`` within
+  ``telemetry.implausible_window_s`` (forged or corrupted attitude/position) -> like a
+  link loss: no more platform setpoints (the pose cannot be trusted), the arm folded, the
+  autopilot asked to hold (``safety.reactions.telemetry_implausible``);
 * ``contact_force`` / ``penetration``: above the contact phase's ``max_force_n`` /
   ``max_penetration_m`` -> force to zero within ``force_to_zero_s``, retract;
 * ``force_sensor``: no new sample for ``force_stale_s``, a non-finite reading, or a jump
@@ -68,9 +79,12 @@ class Fault(enum.Enum):
     LOOP_OVERRUN = "loop_overrun"
     BATTERY_LOW = "battery_low"
     GEOFENCE = "geofence"
+    TELEMETRY_IMPLAUSIBLE = "telemetry_implausible"
+    UNEXPECTED_DISARM = "unexpected_disarm"
 
 
-HANDED_OVER = frozenset({"link_loss", "pilot_takeover", "servo", "loop_overrun"})
+HANDED_OVER = frozenset({"link_loss", "pilot_takeover", "servo", "loop_overrun", "telemetry_implausible",
+                         "unexpected_disarm"})
 """Faults after which the companion stops flying the platform at once (Fault values): its
 pose is stale, the pilot has it, or its law (which counts on a working arm and on the
 loops' timing) cannot be trusted; the arm then folds quickly (safety.quick_retract_s)."""
@@ -146,6 +160,12 @@ class HealthSample:
     each device's clock. ``commanding_platform``: the companion sends platform setpoints.
     ``arm_active``: the servos are in torque mode under the arm loop.
     ``arm_missed_periods``: arm periods missed by the latest run of overrunning ticks.
+
+    Optional (None: the rule that needs it is off; a backend without them passes None):
+    ``telemetry_implausible``: vehicle states the driver refused as implausible so far;
+    ``telemetry_implausible_run``: refused in a row (MavlinkAutopilot.link_status()).
+    ``commanded_armed`` / ``commanded_modes`` / ``commanded_seq``: the driver's record of
+    the companion's last request (MavlinkAutopilot.last_commanded(): armed, modes_ok, seq).
     """
 
     t_s: float
@@ -163,6 +183,11 @@ class HealthSample:
     joint_error_code: Sequence[int]
     joint_temperature_c: Sequence[float]
     arm_missed_periods: int
+    telemetry_implausible: int | None = None
+    telemetry_implausible_run: int | None = None
+    commanded_armed: bool | None = None
+    commanded_modes: frozenset[FlightMode] | None = None
+    commanded_seq: int | None = None
 
 
 @dataclass
@@ -178,6 +203,13 @@ class _Streams:
     offboard_seen: bool = False
     battery_low_since: float = math.nan
     arm_active_since: float = math.nan
+    implausible_t0: float = math.nan
+    implausible_n0: int = 0
+    commanded_seq: int | None = None
+    commanded_confirmed: bool = False
+    armed_seen: bool = False
+    arm_height_m: float = math.nan
+    airborne: bool = False
     reported: set[tuple[Fault, int | None]] = field(default_factory=set)
 
 
@@ -204,7 +236,7 @@ class SafetySupervisor:
         platform = self.platform_action(fault)
         after = 0.0
         stop_platform = fault.value in HANDED_OVER
-        if fault is Fault.PILOT_TAKEOVER:
+        if fault in (Fault.PILOT_TAKEOVER, Fault.UNEXPECTED_DISARM):
             platform = PlatformAction.PILOT
         elif fault is Fault.LINK_LOSS:
             after = self.cfg.link_loss_action_after_s
@@ -233,6 +265,9 @@ class SafetySupervisor:
                 self._overrun(h),
                 self._battery(h),
                 self._geofence(h),
+                self._implausible(h),
+                self._commanded_mode(h),
+                self._disarm(h),
             )
             if r is not None
         ]
@@ -363,4 +398,63 @@ class SafetySupervisor:
                 return self._new(h.t_s, Fault.GEOFENCE,
                                  f"{name} = {p[axis]:.2f} m outside the geofence "
                                  f"[{lo[axis]:g}, {hi[axis]:g}] m")
+        return None
+
+    def _implausible(self, h: HealthSample) -> Reaction | None:
+        s, lim = self._s, self.cfg.telemetry
+        if h.telemetry_implausible is None:
+            return None
+        run = h.telemetry_implausible_run or 0
+        if run >= lim.implausible_run:
+            return self._new(h.t_s, Fault.TELEMETRY_IMPLAUSIBLE,
+                             f"{run} implausible vehicle states in a row (limit {lim.implausible_run})")
+        if math.isnan(s.implausible_t0) or h.t_s - s.implausible_t0 > lim.implausible_window_s:
+            s.implausible_t0, s.implausible_n0 = h.t_s, h.telemetry_implausible
+        n = h.telemetry_implausible - s.implausible_n0
+        if n >= lim.implausible_count:
+            return self._new(h.t_s, Fault.TELEMETRY_IMPLAUSIBLE,
+                             f"{n} implausible vehicle states within {lim.implausible_window_s:g} s "
+                             f"(limit {lim.implausible_count})")
+        return None
+
+    def _commanded_mode(self, h: HealthSample) -> Reaction | None:
+        s = self._s
+        if h.commanded_modes is None or h.commanded_seq is None:
+            return None
+        if h.commanded_seq != s.commanded_seq:
+            s.commanded_seq, s.commanded_confirmed = h.commanded_seq, False
+        if not (h.armed and h.link_ok):
+            return None
+        if h.mode in h.commanded_modes:
+            s.commanded_confirmed = True
+            return None
+        if not s.commanded_confirmed:
+            return None  # the request is not shown yet (heartbeats are 1 Hz)
+        asked = "/".join(sorted(m.value for m in h.commanded_modes))
+        return self._new(h.t_s, Fault.PILOT_TAKEOVER,
+                         f"autopilot switched to {h.mode.value}; the companion last asked for {asked}")
+
+    def _disarm(self, h: HealthSample) -> Reaction | None:
+        s = self._s
+        if h.commanded_armed is None:
+            return None
+        z = h.position_m[2] if h.position_m is not None and math.isfinite(h.position_m[2]) else math.nan
+        if h.armed:
+            if not s.armed_seen:
+                s.armed_seen, s.arm_height_m, s.airborne = True, z, False
+            elif math.isnan(s.arm_height_m):
+                s.arm_height_m = z
+            if z - s.arm_height_m >= self.cfg.airborne_height_m:
+                s.airborne = True
+            return None
+        if not h.link_ok:
+            return None  # the armed bit is stale: decide when the heartbeat is back
+        was_airborne = s.armed_seen and s.airborne
+        landing = h.mode is FlightMode.LAND or (
+            h.commanded_modes is not None and FlightMode.LAND in h.commanded_modes)
+        if was_airborne and h.commanded_armed and not landing:
+            return self._new(h.t_s, Fault.UNEXPECTED_DISARM,
+                             f"autopilot disarmed in flight (mode {h.mode.value}); the companion "
+                             "neither asked for a disarm nor a landing")
+        s.armed_seen = s.airborne = False
         return None

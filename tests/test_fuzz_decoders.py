@@ -63,6 +63,7 @@ from companion.drivers.can.mit_codec import (
 )
 from companion.drivers.can.servos import CanJointActuators
 from companion.drivers.mavlink import MavlinkAutopilot, MavlinkConfig
+from companion.drivers.mavlink.plausibility import PlausibilityLimits
 
 REPO = Path(__file__).resolve().parents[1]
 RFT_DBC = REPO / "config" / "can" / "robotous_rft.dbc"
@@ -210,7 +211,11 @@ def spliced(draw: st.DrawFn) -> list[bytes]:
 
 
 def offline_driver(**cfg: Any) -> MavlinkAutopilot:
-    """A driver that is never opened: its receive path is driven directly."""
+    """A driver that is never opened: its receive path is driven directly.
+
+    The decoders are fuzzed with random states that teleport the vehicle from frame to
+    frame, so the plausibility gate is off (tests/test_mavlink_trust.py tests it)."""
+    cfg.setdefault("plausibility", PlausibilityLimits(enabled=False))
     return MavlinkAutopilot(MavlinkConfig(url="udpout:127.0.0.1:9", **cfg))
 
 

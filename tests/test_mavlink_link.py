@@ -593,7 +593,11 @@ def test_send_thrust_torque_is_unsupported_and_nan_setpoint_not_sent() -> None:
 
 
 def test_quaternion_odometry_and_chunked_statustext_decode() -> None:
-    ap = _offline_driver()
+    # decoding only: the vehicle teleports between frames, so the plausibility gate is off
+    from companion.drivers.mavlink.plausibility import PlausibilityLimits
+
+    ap = MavlinkAutopilot(MavlinkConfig(url="udpout:127.0.0.1:9",
+                                        plausibility=PlausibilityLimits(enabled=False)))
     p = _packer()
     # ATTITUDE_QUATERNION: FRD yaw +90 deg (East) is FLU yaw -90 deg (towards -y, right)
     q = [math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)]

@@ -214,7 +214,8 @@ def test_the_handed_over_faults_stop_the_platform_commands() -> None:
     sup = supervisor()
     r = sup.check_command(0.0, (math.nan, 0.0, 0.0))
     assert r is not None and not r.stop_platform and Fault.CONTROLLER.value not in HANDED_OVER
-    assert {"link_loss", "pilot_takeover", "servo", "loop_overrun"} == HANDED_OVER
+    assert {"link_loss", "pilot_takeover", "servo", "loop_overrun", "telemetry_implausible",
+            "unexpected_disarm"} == HANDED_OVER
 
 
 def test_reactions_describe_themselves() -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import hashlib
 import hmac
 import math
@@ -54,11 +55,14 @@ from companion.drivers.base import (
 
 from . import frames
 from .modes import decode_mode, encode_mode, mode_name
+from .plausibility import PlausibilityGate, PlausibilityLimits
 from .thrust_map import ThrustMap, ThrustMapParams
 from .transport import Endpoint, make_transport, parse_url
 
 __all__ = [
     "GUID_OPTIONS_THRUST_AS_THRUST",
+    "CommandedState",
+    "LinkStatus",
     "MavlinkAutopilot",
     "MavlinkConfig",
     "OffboardNotReadyError",
@@ -84,6 +88,52 @@ _MAX_TEXT_ASSEMBLIES = 4
 
 class OffboardNotReadyError(CommandRejectedError):
     """OFFBOARD refused locally: the setpoint stream is not established yet (PX4 rule)."""
+
+
+@dataclass(frozen=True, slots=True)
+class CommandedState:
+    """What the companion last asked the autopilot for (None: nothing asked yet).
+
+    armed: the last arm (True) / disarm (False) request. mode: the last mode request
+    (takeoff: HOLD for PX4, which ends AUTO.TAKEOFF in AUTO.LOITER; OFFBOARD for ArduCopter,
+    which takes off in GUIDED). modes_ok: the reported modes that agree with it (PX4
+    AUTO.TAKEOFF reads UNKNOWN; RETURN ends in LAND). seq: counts the requests.
+    """
+
+    armed: bool | None = None
+    mode: FlightMode | None = None
+    modes_ok: frozenset[FlightMode] | None = None
+    seq: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class LinkStatus:
+    """The link's binding and the frames it refused (counts since open).
+
+    bound_peer: where setpoints go (udpin: the sender of the autopilot's first valid
+    heartbeat; udpout: the configured address; TCP/serial: None). stranger_datagrams:
+    UDP datagrams from another address than the bound peer, dropped unparsed.
+    foreign_frames: valid frames from other system/component ids (a GCS behind a router,
+    a forger using other ids). unbound_frames: autopilot frames before its first heartbeat
+    bound a udpin link (dropped). unsigned / bad_signature / replayed: frames refused by
+    signing. implausible: telemetry samples refused by the plausibility gate,
+    implausible_run: refused in a row (see plausibility.py). setpoints_sent:
+    SET_ATTITUDE_TARGET frames handed to the link.
+    """
+
+    bound_peer: tuple[str, int] | None
+    stranger_datagrams: int
+    foreign_frames: int
+    unbound_frames: int
+    unsigned: int
+    bad_signature: int
+    replayed: int
+    implausible: int
+    implausible_run: int
+    implausible_attitude: int
+    implausible_position: int
+    setpoints_sent: int
+    last_implausible: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +170,8 @@ class MavlinkConfig:
       'vision_position_estimate' or 'odometry'.
     offboard_min_stream_s / offboard_min_rate_hz: PX4 OFFBOARD needs setpoints streamed
       for longer than this [s] at more than this rate [Hz].
+    plausibility: what the vehicle can physically do; telemetry beyond it is refused
+      (plausibility.py).
     """
 
     url: str
@@ -146,6 +198,7 @@ class MavlinkConfig:
     mocap_message: str = "auto"
     offboard_min_stream_s: float = 1.0
     offboard_min_rate_hz: float = 2.0
+    plausibility: PlausibilityLimits = field(default_factory=PlausibilityLimits)
 
 
 def load_signing_key(path: str, field_path: str) -> bytes:
@@ -197,6 +250,8 @@ def _validate(cfg: MavlinkConfig, prefix: str) -> tuple[Flavour, Endpoint, dict[
     if cfg.mocap_message not in ("auto", "vision_position_estimate", "odometry"):
         raise DriverConfigError(f"{prefix}.mocap_message", "must be 'auto', "
                                 f"'vision_position_estimate' or 'odometry', got {cfg.mocap_message!r}")
+    for name, problem in cfg.plausibility.problems():
+        raise DriverConfigError(f"{prefix}.plausibility.{name}", problem)
     rates: dict[int, float] = {}
     for name, hz in cfg.message_rates_hz.items():
         msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{str(name).upper()}", None)
@@ -215,29 +270,55 @@ class _Parser(mavlink.MAVLink):
     13-byte signature block lies outside the frame CRC. So one signed frame whose timestamp
     bytes were corrupted on the wire (or forged) moved the stream's timestamp ahead, and
     every genuine frame after it was refused as a replay: the link went dead (found by
-    tests/test_fuzz_decoders.py). Here the MAVLink signing rules are applied in order --
-    timestamp newer than the stream's last one (a new stream may be at most one minute
-    behind our own timestamp), then the 48-bit SHA-256 signature -- and the timestamps are
-    recorded only for a frame whose signature matched.
+    tests/test_fuzz_decoders.py). Here the 48-bit SHA-256 signature is checked first, then
+    the timestamp (newer than the stream's last one; a new stream may be at most one
+    minute behind our own timestamp), and the timestamps are recorded only for a frame
+    whose signature matched.
+
+
+    Refusals are counted by reason in ``refused`` ('unsigned', 'bad_signature',
+    'replayed'); a badly signed frame is refused even when unsigned frames are allowed
+    (pymavlink's ``allow_unsigned_callback`` would let it through).
     """
+
+    allow_unsigned = False
+    _signed_frame = False
+
+    def setup_refusals(self) -> None:
+        self.refused: dict[str, int] = {"unsigned": 0, "bad_signature": 0, "replayed": 0}
+
+    def _refuse(self, reason: str) -> bool:
+        self.refused[reason] += 1
+        return False
+
+    def allow_unsigned_frame(self, _mav: Any, _msg_id: int) -> bool:
+        """pymavlink asks this for an unsigned frame and for one whose signature failed."""
+        if self._signed_frame:  # a failed signature: never accepted
+            self._signed_frame = False
+            return False
+        if not self.allow_unsigned:
+            self.refused["unsigned"] += 1
+        return self.allow_unsigned
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         signing = self.signing
         key = signing.secret_key
+        self._signed_frame = True
         if key is None or len(msgbuf) < 13:
-            return False
+            return self._refuse("bad_signature")
         block = bytes(msgbuf[-13:])  # link id (1), timestamp (6, 10 us units), signature (6)
         link_id, stamp = block[0], int.from_bytes(block[1:7], "little")
         stream = (link_id, srcSystem, srcComponent)
         last = signing.stream_timestamps.get(stream)
-        if last is not None:
-            if stamp <= last:
-                return False  # replayed or reordered
-        elif stamp + 60 * 100_000 < signing.timestamp:
-            return False  # a new stream more than one minute behind us
         digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
         if not hmac.compare_digest(digest, block[7:]):
-            return False
+            return self._refuse("bad_signature")
+        if last is not None:
+            if stamp <= last:
+                return self._refuse("replayed")  # replayed or reordered
+        elif stamp + 60 * 100_000 < signing.timestamp:
+            return self._refuse("replayed")  # a new stream more than one minute behind us
+        self._signed_frame = False
         signing.stream_timestamps[stream] = stamp
         signing.timestamp = max(signing.timestamp, stamp)
         return True
@@ -287,6 +368,8 @@ class MavlinkAutopilot(AsyncDevice):
         self._mav = _Parser(_Writer(self), srcSystem=config.system_id,
                             srcComponent=config.companion_component_id)
         self._mav.robust_parsing = True
+        self._mav.setup_refusals()
+        self._gate = PlausibilityGate(config.plausibility)
         if config.signing_key_file is not None:
             key = load_signing_key(config.signing_key_file, f"{field_prefix}.signing_key_file")
             self.setup_signing(key, allow_unsigned=config.signing_allow_unsigned,
@@ -328,6 +411,12 @@ class MavlinkAutopilot(AsyncDevice):
         self._adapt_last: float | None = None
         self._cmd_lock: asyncio.Lock | None = None
         self._link_event: asyncio.Event | None = None
+        self._commanded = CommandedState()
+        self._foreign_frames = 0
+        self._unbound_frames = 0
+        self._setpoints_sent = 0
+        self._write_ok = False
+        self._gate.reset()
 
     # ---- signing ----------------------------------------------------------------------
 
@@ -335,8 +424,9 @@ class MavlinkAutopilot(AsyncDevice):
                       sign_outgoing: bool = True) -> None:
         """Enable MAVLink 2 signing with a 32-byte key (pymavlink's signing state).
 
-        Outgoing frames carry the 13-byte signature trailer; incoming unsigned or badly
-        signed frames are refused (counted as 'signature') unless ``allow_unsigned``.
+        Outgoing frames carry the 13-byte signature trailer; incoming unsigned frames are
+        refused (counted as 'signature') unless ``allow_unsigned``; badly signed and
+        replayed ones always are (``link_status()`` counts them by reason).
         """
         if len(key) != 32:
             raise DriverConfigError(f"{self.field_prefix}.signing_key_file",
@@ -345,7 +435,8 @@ class MavlinkAutopilot(AsyncDevice):
         s.secret_key = bytes(key)
         s.sign_outgoing = sign_outgoing
         s.link_id = link_id
-        s.allow_unsigned_callback = (lambda _mav, _msg_id: allow_unsigned)
+        self._mav.allow_unsigned = allow_unsigned
+        s.allow_unsigned_callback = self._mav.allow_unsigned_frame
         s.timestamp = int((max(time.time(), _SIGNING_EPOCH_UNIX_S) - _SIGNING_EPOCH_UNIX_S) * 100_000)
 
     # ---- lifecycle --------------------------------------------------------------------
@@ -452,7 +543,16 @@ class MavlinkAutopilot(AsyncDevice):
             return False
         cfg = self.config
         if m.get_srcSystem() != cfg.system_id or m.get_srcComponent() != cfg.component_id:
-            return False  # another system/component on the bus (GCS, camera, ourselves)
+            self._foreign_frames += 1  # another system/component on the bus (GCS, camera, forger)
+            return False
+        tr = self._transport
+        if tr is not None and getattr(tr, "bindable", False) and tr.peer is None:
+            # a listening link answers nobody until the autopilot's first valid heartbeat
+            # binds it to that heartbeat's sender; nothing else is believed before
+            if t != "HEARTBEAT" or m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                self._unbound_frames += 1
+                return False
+            tr.bind_peer()
         handler = _HANDLERS.get(t)
         if handler is None:
             return True
@@ -486,13 +586,23 @@ class MavlinkAutopilot(AsyncDevice):
         self._errors.count("invalid_value", f"{name} with a non-finite field refused")
         return True
 
+    def _implausible(self, reason: str) -> bool:
+        """True (and count ``implausible``) if the plausibility gate refused a sample."""
+        if not reason:
+            return False
+        self._errors.count("implausible", reason)
+        return True
+
     def _on_attitude(self, m: Any) -> None:
         att = (float(m.roll), float(m.pitch), float(m.yaw))
         rate = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
         if self._refuse("ATTITUDE", att + rate):
             return
-        self._att = frames.euler_frd_to_flu(att)
-        self._rate = frames.rate_frd_to_flu(rate)
+        att_flu, rate_flu = frames.euler_frd_to_flu(att), frames.rate_frd_to_flu(rate)
+        if self._implausible(self._gate.check_attitude(self._clock(), att_flu, rate_flu)):
+            return
+        self._att = att_flu
+        self._rate = rate_flu
         self._att_seq += 1
         self._emit_state()
 
@@ -504,8 +614,12 @@ class MavlinkAutopilot(AsyncDevice):
         if frames.quaternion_norm(q_frd) <= 0.5:  # zero or degenerate: not a rotation
             self._errors.count("invalid_value", "ATTITUDE_QUATERNION that is no rotation refused")
             return
-        self._att = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
-        self._rate = frames.rate_frd_to_flu(rate)
+        att_flu = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
+        rate_flu = frames.rate_frd_to_flu(rate)
+        if self._implausible(self._gate.check_attitude(self._clock(), att_flu, rate_flu)):
+            return
+        self._att = att_flu
+        self._rate = rate_flu
         self._att_seq += 1
         self._emit_state()
 
@@ -514,8 +628,11 @@ class MavlinkAutopilot(AsyncDevice):
         vel = (float(m.vx), float(m.vy), float(m.vz))
         if self._refuse("LOCAL_POSITION_NED", pos + vel):
             return
-        self._pos = frames.ned_to_zup(pos)
-        self._vel = frames.ned_to_zup(vel)
+        pos_w, vel_w = frames.ned_to_zup(pos), frames.ned_to_zup(vel)
+        if self._implausible(self._gate.check_position(self._clock(), pos_w, vel_w)):
+            return
+        self._pos = pos_w
+        self._vel = vel_w
         self._pos_seq += 1
         self._emit_state()
 
@@ -540,6 +657,16 @@ class MavlinkAutopilot(AsyncDevice):
                 v = frames.rotate_vector(tuple(c / n for c in q_frd), v)
                 v_ok = all(math.isfinite(c) for c in v)
         w = (float(m.rollspeed), float(m.pitchspeed), float(m.yawspeed))
+        w_ok = all(math.isfinite(c) for c in w)
+        now = self._clock()
+        if (pos is not None or v_ok) and self._implausible(self._gate.check_position(
+                now, None if pos is None else frames.ned_to_zup(pos),
+                frames.ned_to_zup(v) if v_ok else None)):
+            return  # the whole frame: one forged part discredits the rest
+        if q_ok and self._implausible(self._gate.check_attitude(
+                now, frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd)),
+                frames.rate_frd_to_flu(w) if w_ok else (0.0, 0.0, 0.0), has_rate=w_ok)):
+            return
         if pos is not None:
             self._pos = frames.ned_to_zup(pos)
             self._pos_seq += 1
@@ -548,7 +675,7 @@ class MavlinkAutopilot(AsyncDevice):
         if q_ok:
             self._att = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
             self._att_seq += 1
-        if all(math.isfinite(c) for c in w):
+        if w_ok:
             self._rate = frames.rate_frd_to_flu(w)
         self._emit_state()
 
@@ -639,10 +766,13 @@ class MavlinkAutopilot(AsyncDevice):
 
     def _write(self, buf: bytes) -> None:
         t = self._transport
+        self._write_ok = False
         if t is None or not t.connected:
-            return  # nowhere to send yet (udpin before the first datagram, TCP down)
+            return  # nowhere to send yet (udpin before the autopilot's heartbeat, TCP down)
         if not t.send(buf):
             self._errors.count("send", "transport refused the frame")
+            return
+        self._write_ok = True
 
     def _send(self, msg: Any) -> None:
         signing = self._mav.signing
@@ -690,6 +820,9 @@ class MavlinkAutopilot(AsyncDevice):
                                        f"{self.config.heartbeat_timeout_s:.1f} s")
                     if self._link_event is not None:
                         self._link_event.clear()
+                    unbind = getattr(self._transport, "unbind_peer", None)
+                    if unbind is not None:  # the autopilot (or router) may come back elsewhere
+                        unbind()
                 self._link_was_ok = ok
                 await asyncio.sleep(0.02)
         finally:
@@ -740,6 +873,21 @@ class MavlinkAutopilot(AsyncDevice):
             error_counts=self._errors.snapshot(),
             detail=(f"mode={self.mode_name()} hover_u={self._thrust.hover_normalised:.3f}"
                     + (f" last_error={self._errors.last_error}" if self._errors.last_error else "")),
+        )
+
+    def link_status(self) -> LinkStatus:
+        """The link's binding and what it refused (see :class:`LinkStatus`)."""
+        t = self._transport
+        refused = self._mav.refused
+        g = self._gate
+        return LinkStatus(
+            bound_peer=getattr(t, "peer", None),
+            stranger_datagrams=int(getattr(t, "stranger_datagrams", 0)),
+            foreign_frames=self._foreign_frames, unbound_frames=self._unbound_frames,
+            unsigned=refused["unsigned"], bad_signature=refused["bad_signature"],
+            replayed=refused["replayed"], implausible=g.rejected, implausible_run=g.run,
+            implausible_attitude=g.rejected_attitude, implausible_position=g.rejected_position,
+            setpoints_sent=self._setpoints_sent, last_implausible=g.last_reason,
         )
 
     def mode_name(self) -> str:
@@ -824,6 +972,8 @@ class MavlinkAutopilot(AsyncDevice):
             self._time_boot_ms(), cfg.system_id, cfg.component_id, mask, q,
             rates[0], rates[1], rates[2], u,
         ))
+        if self._write_ok:
+            self._setpoints_sent += 1
         now = self._clock()
         gap_limit = 1.0 / cfg.offboard_min_rate_hz
         if self._sp_last is None or now - self._sp_last > gap_limit:
@@ -991,11 +1141,33 @@ class MavlinkAutopilot(AsyncDevice):
             return got
         raise CommandTimeoutError(f"PARAM_SET {name}: no PARAM_VALUE echo")
 
+    def _intend(self, armed: bool | None = None, mode: FlightMode | None = None,
+                modes_ok: frozenset[FlightMode] | None = None) -> CommandedState:
+        """Record a request before it is sent (the heartbeat may show it before the ACK
+        comes); returns the previous record, restored if the request fails."""
+        before = c = self._commanded
+        self._commanded = CommandedState(
+            armed=c.armed if armed is None else armed,
+            mode=c.mode if mode is None else mode,
+            modes_ok=c.modes_ok if mode is None else (modes_ok or frozenset({mode})),
+            seq=c.seq + 1,
+        )
+        return before
+
+    def last_commanded(self) -> CommandedState:
+        """The arm state and mode the companion last asked for (compare with ``status()``)."""
+        return self._commanded
+
     async def arm(self) -> None:
         """Arm (MAV_CMD_COMPONENT_ARM_DISARM 1) and wait for the heartbeat's armed bit."""
         self._require_open()
         await self._wait_link()
-        await self._command("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0))
+        before = self._intend(armed=True)
+        try:
+            await self._command("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0, 0, 0, 0, 0))
+        except BaseException:
+            self._commanded = dataclasses.replace(before, seq=self._commanded.seq)
+            raise
         await self._await_status("arm", lambda: self._armed)
 
     async def disarm(self, force: bool = False) -> None:
@@ -1003,6 +1175,7 @@ class MavlinkAutopilot(AsyncDevice):
         self._require_open()
         await self._wait_link()
         p2 = _FORCE_DISARM_MAGIC if force else 0.0
+        self._intend(armed=False)  # a refused disarm still means the companion wanted it
         await self._command("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, p2, 0, 0, 0, 0, 0))
         await self._await_status("disarm", lambda: not self._armed)
 
@@ -1033,8 +1206,14 @@ class MavlinkAutopilot(AsyncDevice):
                 if refusal is not None:
                     raise UnsupportedCommandError(refusal)
         req = encode_mode(self.flavour, mode, guided_nogps=self.config.ardupilot_guided_nogps)
-        await self._command(name, mavlink.MAV_CMD_DO_SET_MODE,
-                            (req.param1, req.param2, req.param3, 0, 0, 0, 0))
+        ok = frozenset({mode, FlightMode.LAND}) if mode is FlightMode.RETURN else None
+        before = self._intend(mode=mode, modes_ok=ok)
+        try:
+            await self._command(name, mavlink.MAV_CMD_DO_SET_MODE,
+                                (req.param1, req.param2, req.param3, 0, 0, 0, 0))
+        except BaseException:
+            self._commanded = dataclasses.replace(before, seq=self._commanded.seq)
+            raise
         await self._await_status(name, lambda: self._custom_mode == req.custom_mode)
 
     async def takeoff(self, altitude_m: float) -> None:
@@ -1051,10 +1230,18 @@ class MavlinkAutopilot(AsyncDevice):
         nan = float("nan")
         if self.flavour is Flavour.PX4:
             await self.set_param("MIS_TAKEOFF_ALT", float(altitude_m))
-            await self._command("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF, (nan, 0, 0, nan, nan, nan, nan))
-        else:
-            await self._command("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF,
-                                (0, 0, 0, 0, 0, 0, float(altitude_m)))
+            # AUTO.TAKEOFF (reads UNKNOWN), then AUTO.LOITER (HOLD) by itself
+            before = self._intend(mode=FlightMode.HOLD,
+                                  modes_ok=frozenset({FlightMode.UNKNOWN, FlightMode.HOLD}))
+            cmd: tuple[float, ...] = (nan, 0, 0, nan, nan, nan, nan)
+        else:  # ArduCopter climbs in GUIDED and stays there
+            before = self._intend(mode=FlightMode.OFFBOARD)
+            cmd = (0, 0, 0, 0, 0, 0, float(altitude_m))
+        try:
+            await self._command("takeoff", mavlink.MAV_CMD_NAV_TAKEOFF, cmd)
+        except BaseException:
+            self._commanded = dataclasses.replace(before, seq=self._commanded.seq)
+            raise
 
     async def land(self) -> None:
         """Land at the current position (NAV_LAND) and wait for the LAND mode to show."""
@@ -1062,6 +1249,7 @@ class MavlinkAutopilot(AsyncDevice):
         await self._wait_link()
         nan = float("nan")
         params = (0, 0, 0, nan, nan, nan, nan) if self.flavour is Flavour.PX4 else (0, 0, 0, 0, 0, 0, 0)
+        self._intend(mode=FlightMode.LAND)  # a refused land still means the companion wanted it
         await self._command("land", mavlink.MAV_CMD_NAV_LAND, params)
         await self._await_status("land", lambda: self._mode is FlightMode.LAND or not self._armed)
 

@@ -8,8 +8,14 @@ frame across chunks.
 
 URLs follow mavutil's spelling:
 
-* ``udpin:HOST:PORT`` (or ``udp:``): bind and listen; replies go to the latest sender
-  (PX4 SITL's offboard port 14540 works this way);
+* ``udpin:HOST:PORT`` (or ``udp:``): bind and listen (PX4 SITL's offboard port 14540,
+  mavlink-router's normal endpoint). Nothing is sent until the driver *binds* the link to
+  the sender of the autopilot's first valid heartbeat (``bind_peer``); from then on
+  replies go to that address only, and datagrams from any other address are dropped
+  before parsing and counted (``stranger_datagrams``): one garbage datagram from another
+  local process can no longer move the setpoint destination. ``unbind_peer`` (the driver
+  calls it on link loss) lets a new heartbeat bind again (an autopilot or router restarted
+  on another port);
 * ``udpout:HOST:PORT``: send to HOST:PORT from an ephemeral port, receive its replies;
 * ``tcp:HOST:PORT``: TCP client, reconnects every ``reconnect_s`` while open;
 * ``serial:/dev/ttyAMA0:921600`` (or ``serial:/dev/ttyACM0`` for 57600 baud): raw 8N1
@@ -133,7 +139,13 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 
 class UdpTransport:
-    """UDP transport: ``udpin`` binds (replies to the latest sender), ``udpout`` connects."""
+    """UDP transport: ``udpin`` binds and answers the bound peer only, ``udpout`` connects.
+
+    ``sender``: the address of the datagram being delivered (set during ``on_bytes``), so
+    the driver can bind to it. ``stranger_datagrams``: datagrams dropped because they came
+    from another address than the bound peer (``udpout``: the kernel drops those, the
+    socket is connected).
+    """
 
     datagram = True
 
@@ -142,6 +154,9 @@ class UdpTransport:
         self._field_path = field_path
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[str, int] | None = None
+        self.sender: tuple[str, int] | None = None
+        self.stranger_datagrams = 0
+        self.last_stranger: tuple[str, int] | None = None
         self._on_bytes: BytesCallback | None = None
         self._on_error: ErrorCallback | None = None
         self._reader: socket.socket | None = None
@@ -150,6 +165,31 @@ class UdpTransport:
     def connected(self) -> bool:
         """True once there is somewhere to send to."""
         return self._transport is not None and (self._ep.kind == "udpout" or self._peer is not None)
+
+    @property
+    def bindable(self) -> bool:
+        """True for a listening link, which must be bound to its peer (``udpin``)."""
+        return self._ep.kind == "udpin"
+
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        """Where replies go: the bound peer (``udpin``) or the remote address (``udpout``)."""
+        if self._ep.kind == "udpout":
+            return (self._ep.host, self._ep.port)
+        return self._peer
+
+    def bind_peer(self, addr: tuple[str, int] | None = None) -> None:
+        """Answer ``addr`` (default: the sender of the datagram being delivered) only."""
+        if self._ep.kind != "udpin":
+            return
+        addr = addr if addr is not None else self.sender
+        if addr is not None:
+            self._peer = (str(addr[0]), int(addr[1]))
+
+    def unbind_peer(self) -> None:
+        """Forget the bound peer: the next ``bind_peer`` may take another address."""
+        if self._ep.kind == "udpin":
+            self._peer = None
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -200,10 +240,17 @@ class UdpTransport:
         return n
 
     def _received(self, data: bytes, addr: tuple[Any, int]) -> None:
-        if self._ep.kind == "udpin":
-            self._peer = (str(addr[0]), int(addr[1]))
-        if self._on_bytes is not None:
-            self._on_bytes(data)
+        sender = (str(addr[0]), int(addr[1]))
+        if self._peer is not None and sender != self._peer:
+            self.stranger_datagrams += 1  # never parsed: it cannot reach the state or the peer
+            self.last_stranger = sender
+            return
+        self.sender = sender
+        try:
+            if self._on_bytes is not None:
+                self._on_bytes(data)
+        finally:
+            self.sender = None
 
     def _error(self, kind: str, message: str) -> None:
         if self._on_error is not None:
