@@ -305,6 +305,8 @@ class SafetySupervisor:
         if h.mode is FlightMode.OFFBOARD:
             s.offboard_seen = True
             return None
+        if h.commanded_modes is not None and h.mode in h.commanded_modes:
+            return None  # the companion asked for it (the driver's record)
         if s.offboard_seen and h.link_ok:
             return self._new(h.t_s, Fault.PILOT_TAKEOVER,
                              f"autopilot left offboard for {h.mode.value} while the companion flew it")

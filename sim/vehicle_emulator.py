@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import math
 import os
 import random
@@ -100,6 +101,57 @@ def _quaternion_from_euler(roll: float, pitch: float, yaw: float) -> list[float]
     cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
     return [cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
             cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr]
+
+
+class _Codec(mavlink.MAVLink):
+    """pymavlink's codec with the autopilot's signature check (MAVLink 2 signing rules):
+    the 48-bit SHA-256 signature first, then a timestamp newer than the stream's last one
+    (a new stream at most one minute behind ours); a stream's timestamp is stored only for a
+    frame whose signature matched (pymavlink stores it first, so one forged frame with a
+    future timestamp would make every genuine frame after it a "replay"). Refusals are
+    counted in ``refused`` by reason; a badly signed frame is refused even when unsigned
+    ones are allowed."""
+
+    def setup_signing(self, key: bytes, required: bool) -> None:
+        s = self.signing
+        s.secret_key = bytes(key)
+        s.sign_outgoing = True
+        s.link_id = 1
+        s.timestamp = int((time.time() - _SIGNING_EPOCH_UNIX_S) * 100_000)
+        self.required = required
+        self.signed_frame = False
+        s.allow_unsigned_callback = self._allow_unsigned
+
+    refused: dict[str, int]
+
+    def _allow_unsigned(self, _mav: Any, _msg_id: int) -> bool:
+        if self.signed_frame:
+            self.signed_frame = False
+            return False
+        if self.required:
+            self.refused["unsigned"] += 1
+        return not self.required
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        s = self.signing
+        self.signed_frame = True
+        key = s.secret_key
+        if key is None or len(msgbuf) < 13:
+            self.refused["bad_signature"] += 1
+            return False
+        link_id, stamp = msgbuf[-13], int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        if hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            self.refused["bad_signature"] += 1
+            return False
+        stream = (link_id, srcSystem, srcComponent)
+        last = s.stream_timestamps.get(stream)
+        if (last is not None and stamp <= last) or (last is None and stamp + 6_000_000 < s.timestamp):
+            self.refused["replayed"] += 1
+            return False
+        self.signed_frame = False
+        s.stream_timestamps[stream] = stamp
+        s.timestamp = max(s.timestamp, stamp)
+        return True
 
 
 class _Writer:
@@ -182,15 +234,11 @@ class VehicleEmulator:
         self.drop_probability = drop_probability
         self._rng = random.Random(seed)
         self.system_id, self.component_id = system_id, component_id
-        self._mav = mavlink.MAVLink(_Writer(self), srcSystem=system_id, srcComponent=component_id)
+        self._mav = _Codec(_Writer(self), srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        self._mav.refused = {"unsigned": 0, "bad_signature": 0, "replayed": 0}
         if signing_key is not None:
-            s = self._mav.signing
-            s.secret_key = bytes(signing_key)
-            s.sign_outgoing = True
-            s.link_id = 1
-            s.allow_unsigned_callback = lambda _m, _i: not signing_required
-            s.timestamp = int((time.time() - _SIGNING_EPOCH_UNIX_S) * 100_000)
+            self._mav.setup_signing(signing_key, signing_required)
         self.params: dict[str, tuple[float, int]] = (
             {"GUID_OPTIONS": (float(guid_options), mavlink.MAV_PARAM_TYPE_INT32),
              "GUID_TIMEOUT": (3.0, mavlink.MAV_PARAM_TYPE_REAL32),
@@ -222,6 +270,7 @@ class VehicleEmulator:
         self._text_id = 0
         self.stats: dict[str, int] = {}
         self.received: dict[str, int] = {}
+        self.setpoints_from: dict[tuple[str, int], int] = {}  # SET_ATTITUDE_TARGET per sender
         self.battery_v = 16.4
         self.last_setpoint_normalised = float("nan")
         self.last_mocap: Any = None
@@ -331,6 +380,11 @@ class VehicleEmulator:
     def send_raw(self, data: bytes) -> None:
         """Send raw bytes (garbage, truncated frames) to every peer."""
         self._transmit(data, raw=True)
+
+    @property
+    def signing_refused(self) -> dict[str, int]:
+        """Frames refused by signing, by reason: 'unsigned', 'bad_signature', 'replayed'."""
+        return dict(self._mav.refused)
 
     # ---- stepping -----------------------------------------------------------------------
 
@@ -477,6 +531,8 @@ class VehicleEmulator:
             if t == "BAD_DATA":
                 self._count("signature" if "signature" in str(getattr(m, "reason", "")) else "bad_data")
                 continue
+            if t == "SET_ATTITUDE_TARGET":
+                self.setpoints_from[addr] = self.setpoints_from.get(addr, 0) + 1
             self.received[t] = self.received.get(t, 0) + 1
             try:
                 self._handle(m, t)
