@@ -821,7 +821,11 @@ class MavlinkAutopilot(AsyncDevice):
                     if self._link_event is not None:
                         self._link_event.clear()
                     unbind = getattr(self._transport, "unbind_peer", None)
-                    if unbind is not None:  # the autopilot (or router) may come back elsewhere
+                    if unbind is not None and self._mav.signing.secret_key is not None:
+                        # signed: only the autopilot can sign the heartbeat that binds again
+                        # (it or its router may come back on another port). Unsigned, the
+                        # address is the autopilot's only credential: the binding stays, or
+                        # a forged heartbeat during the outage would take the setpoints.
                         unbind()
                 self._link_was_ok = ok
                 await asyncio.sleep(0.02)

@@ -13,9 +13,9 @@ URLs follow mavutil's spelling:
   the sender of the autopilot's first valid heartbeat (``bind_peer``); from then on
   replies go to that address only, and datagrams from any other address are dropped
   before parsing and counted (``stranger_datagrams``): one garbage datagram from another
-  local process can no longer move the setpoint destination. ``unbind_peer`` (the driver
-  calls it on link loss) lets a new heartbeat bind again (an autopilot or router restarted
-  on another port);
+  local process can no longer move the setpoint destination. ``unbind_peer`` lets a new
+  heartbeat bind again (the driver calls it on link loss on a signed link only, where a
+  heartbeat proves who sent it: an autopilot or router restarted on another port);
 * ``udpout:HOST:PORT``: send to HOST:PORT from an ephemeral port, receive its replies;
 * ``tcp:HOST:PORT``: TCP client, reconnects every ``reconnect_s`` while open;
 * ``serial:/dev/ttyAMA0:921600`` (or ``serial:/dev/ttyACM0`` for 57600 baud): raw 8N1
