@@ -118,6 +118,38 @@ def test_udpin_binds_to_the_autopilot_and_a_stranger_cannot_redirect_the_setpoin
     run(main())
 
 
+def test_an_unsigned_udpin_link_stays_bound_through_a_link_loss() -> None:
+    """During an outage a stranger's forged heartbeat (the autopilot's ids) must not take the
+    link: unsigned, the address is the autopilot's only credential."""
+
+    async def main() -> None:
+        port = free_port()
+        ap = MavlinkAutopilot(MavlinkConfig(url=f"udpin:127.0.0.1:{port}"))
+        await ap.open()
+        emu = VehicleEmulator(QuadrotorPlant(QP), targets=[("127.0.0.1", port)], heartbeat_hz=10.0)
+        await emu.start()
+        stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        hb = packer()
+        try:
+            await wait_for(lambda: ap.status().link_ok, 3.0, "link")
+            emu.go_silent(2.0)
+            await wait_for(lambda: not ap.status().link_ok, 3.0, "link loss")
+            for _ in range(10):
+                forged = bytes(hb.heartbeat_encode(2, 12, 0, 1 << 16, 3).pack(hb))
+                stranger.sendto(forged, ("127.0.0.1", port))
+                await asyncio.sleep(0.01)
+            await wait_for(lambda: ap.link_status().stranger_datagrams == 10, 2.0, "strangers counted")
+            assert ap.link_status().bound_peer == emu.address and not ap.status().link_ok
+            await wait_for(lambda: ap.status().link_ok, 3.0, "the autopilot back")
+            assert ap.link_status().bound_peer == emu.address
+        finally:
+            stranger.close()
+            await ap.close()
+            await emu.stop()
+
+    run(main())
+
+
 # ---------------------------------------------------------------- plausibility
 class Clock:
     def __init__(self) -> None:
