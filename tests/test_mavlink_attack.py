@@ -316,3 +316,55 @@ def test_signed_link_a_stranger_cannot_disarm_or_cut_the_thrust(tmp_path: Path) 
     # never disarmed, never a zero-thrust setpoint believed (the companion's hover is 0.5)
     assert r["armed"] and r["mode"] == "OFFBOARD" and r["min_thrust"] > 0.4, r
     assert r["ours"] == 0
+
+
+def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_path: Path) -> None:
+    """The app with ``--wire`` (config/app/sim-wire.yaml, the fault-matrix mission, 3 N on
+    the wall): 1.5 s into the contact, 2 s of forged ATTITUDE (roll 3 rad) and
+    LOCAL_POSITION_NED (+0.5 m in x) at ~500/s each, from the autopilot's address and ids.
+    The simulated truth: the vehicle never flips, the tool stays below 20 N."""
+    from companion.app import App, AppOptions
+    from companion.app_profile import load_app_profile
+    from companion.mission import load_mission
+    from companion.profile import CONFIG_DIR
+    from companion.scheduler import new_event_loop
+
+    profile = load_app_profile(CONFIG_DIR / "app" / "sim-wire.yaml", [])
+    app = App(profile, load_mission("fault-matrix"), AppOptions(wire=True, out_dir=tmp_path, status=False))
+    seen: dict[str, Any] = {}
+
+    async def forge() -> None:
+        while app.runner.setpoints.phase != "contact":
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(1.5)
+        emu, world = app.devices.emulators["autopilot"], app.devices.world
+        assert world is not None
+        ap = app.devices.autopilot
+        assert isinstance(ap, MavlinkAutopilot)
+        forger = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        pitch, force, sent = 0.0, 0.0, 0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            p = world.plant.position_m
+            if time.monotonic() - t0 < 2.0:
+                emu.send_raw(bytes(forger.attitude_encode(0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(forger)))
+                emu.send_raw(bytes(forger.local_position_ned_encode(
+                    0, float(p[0]) + 0.5, -float(p[1]), -float(p[2]), 0.0, 0.0, 0.0).pack(forger)))
+                sent += 1
+            pitch = max(pitch, abs(float(world.plant.attitude_rad[1])))
+            force = max(force, float(world.plant.contact_force_n))
+            await asyncio.sleep(0.002)
+        st = ap.link_status()
+        seen.update(sent=sent, rate_hz=sent / 2.0, pitch=pitch, force=force, implausible=st.implausible,
+                    att=st.implausible_attitude, pos=st.implausible_position, last=st.last_implausible)
+
+    loop = new_event_loop()
+    try:
+        summary, _ = loop.run_until_complete(asyncio.gather(app.run(), forge()))
+    finally:
+        loop.close()
+    print(seen, summary["mission_complete"], summary.get("force_peak_n"))
+    assert seen["rate_hz"] >= 250.0, seen  # hundreds of forged frames a second of each kind
+    assert seen["att"] >= 0.9 * seen["sent"] and seen["pos"] >= 0.9 * seen["sent"], seen
+    assert seen["pitch"] <= 0.6 and seen["force"] <= 20.0, seen
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
