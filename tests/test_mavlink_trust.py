@@ -360,6 +360,54 @@ def test_wire_mode_signs_both_ends_with_the_profile_key(tmp_path: Path) -> None:
         build_devices(bad, wire=True)
 
 
+def test_a_signed_wire_link_flies_in_lockstep_and_refuses_a_forged_frame(tmp_path: Path) -> None:
+    """--wire with a key, stepped on the world's clock (no wall-clock timing): the driver
+    hears the signed emulator, arms it over the signed link, and an unsigned forged
+    ATTITUDE sent from the emulator's socket in between is refused."""
+    key = os.urandom(32)
+    profile = load_app_profile(CONFIG_DIR / "app" / "sim-wire.yaml",
+                               [f"devices.autopilot.signing_key_file={_key_file(tmp_path, key)}"])
+    devices = build_devices(profile, wire=True)
+    ap, emu, step = devices.autopilot, devices.emulators["autopilot"], devices.physics_step
+    assert isinstance(ap, MavlinkAutopilot) and step is not None
+    # heartbeats at 10 Hz of simulated time: the driver waits for the armed bit on the wall
+    # clock (mode_confirm_timeout_s), and a loaded machine steps the world slower than that
+    emu.heartbeat_period_s = 0.1
+
+    async def main() -> None:
+        for start in devices.start:
+            await start()
+        await ap.open()
+        try:
+            for _ in range(3000):  # 3 s of simulated time at most
+                step(0.001)
+                await asyncio.sleep(0)
+                if ap.status().link_ok and ap.latest_state() is not None:
+                    break
+            assert ap.status().link_ok and ap.latest_state() is not None
+            forged = packer()
+            emu.send_raw(bytes(forged.attitude_encode(0, 3.0, 0, 0, 0, 0, 0).pack(forged)))
+            arming = asyncio.ensure_future(ap.arm())
+            for _ in range(3000):
+                step(0.001)
+                await asyncio.sleep(0)
+                if arming.done():
+                    break
+            await arming
+            assert emu.fc.armed and ap.status().armed
+            st = ap.link_status()
+            assert st.unsigned == 1 and st.bad_signature == 0 and st.replayed == 0
+            assert emu.signing_refused == {"unsigned": 0, "bad_signature": 0, "replayed": 0}
+            assert emu._mav.signing.goodsig_count > 0 and ap._mav.signing.goodsig_count > 100
+            assert abs(ap.latest_state().attitude_rad[0]) < 0.1
+        finally:
+            await ap.close()
+            for stop in devices.stop:
+                await stop()
+
+    run(main())
+
+
 # ---------------------------------------------------------------- last commanded
 def test_the_driver_records_what_it_last_asked_for() -> None:
     async def main() -> None:
