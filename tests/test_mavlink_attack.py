@@ -330,11 +330,12 @@ def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_pa
     from companion.scheduler import new_event_loop
 
     profile = load_app_profile(CONFIG_DIR / "app" / "sim-wire.yaml", [])
-    app = App(profile, load_mission("fault-matrix"), AppOptions(wire=True, out_dir=tmp_path, status=False))
     seen: dict[str, Any] = {}
 
-    async def forge() -> None:
+    async def forge(app: App, flight: asyncio.Task[dict[str, Any]]) -> None:
         while app.runner.setpoints.phase != "contact":
+            if flight.done():
+                return  # the flight ended before the contact: seen stays empty
             await asyncio.sleep(0.01)
         await asyncio.sleep(1.5)
         emu, world = app.devices.emulators["autopilot"], app.devices.world
@@ -358,12 +359,20 @@ def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_pa
         seen.update(sent=sent, rate_hz=sent / 2.0, pitch=pitch, force=force, implausible=st.implausible,
                     att=st.implausible_attitude, pos=st.implausible_position, last=st.last_implausible)
 
+    async def main() -> dict[str, Any]:
+        options = AppOptions(wire=True, out_dir=tmp_path, status=False)
+        app = App(profile, load_mission("fault-matrix"), options)
+        flight = asyncio.ensure_future(app.run())
+        await forge(app, flight)
+        return await flight
+
     loop = new_event_loop()
     try:
-        summary, _ = loop.run_until_complete(asyncio.gather(app.run(), forge()))
+        summary = loop.run_until_complete(main())
     finally:
         loop.close()
     print(seen, summary["mission_complete"], summary.get("force_peak_n"))
+    assert seen, f"the flight ended before the contact: {summary['aborted_reason']}"
     assert seen["rate_hz"] >= 250.0, seen  # hundreds of forged frames a second of each kind
     assert seen["att"] >= 0.9 * seen["sent"] and seen["pos"] >= 0.9 * seen["sent"], seen
     assert seen["pitch"] <= 0.6 and seen["force"] <= 20.0, seen
