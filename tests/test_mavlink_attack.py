@@ -362,6 +362,9 @@ def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_pa
     async def main() -> dict[str, Any]:
         options = AppOptions(wire=True, out_dir=tmp_path, status=False)
         app = App(profile, load_mission("fault-matrix"), options)
+        # heartbeats at 10 Hz of simulated time: the driver waits for the armed bit on the
+        # wall clock (mode_confirm_timeout_s), and a loaded machine steps the world slower
+        app.devices.emulators["autopilot"].heartbeat_period_s = 0.1
         flight = asyncio.ensure_future(app.run())
         await forge(app, flight)
         return await flight

@@ -397,6 +397,7 @@ def test_a_signed_wire_link_flies_in_lockstep_and_refuses_a_forged_frame(tmp_pat
             assert emu.fc.armed and ap.status().armed
             st = ap.link_status()
             assert st.unsigned == 1 and st.bad_signature == 0 and st.replayed == 0
+            assert st.implausible == 0, st.last_implausible  # the genuine stream, all believed
             assert emu.signing_refused == {"unsigned": 0, "bad_signature": 0, "replayed": 0}
             assert emu._mav.signing.goodsig_count > 0 and ap._mav.signing.goodsig_count > 0
             assert abs(ap.latest_state().attitude_rad[0]) < 0.1
