@@ -293,6 +293,8 @@ def test_signed_link_a_stranger_cannot_disarm_or_cut_the_thrust(tmp_path: Path) 
             captured = next(b for b in frames if b[7:10] == msg_id and len(b) > 13)
             proc = await start_stranger(tmp_path, emu.address[1], 400.0, 3.0, "signed", captured)
             armed, thrust = [], []
+            commands0 = emu.received.get("COMMAND_LONG", 0)
+            setpoints0, sent0 = emu.received.get("SET_ATTITUDE_TARGET", 0), ap.link_status().setpoints_sent
             t0 = time.monotonic()
             while time.monotonic() - t0 < 3.3:
                 hover(ap)
@@ -302,17 +304,22 @@ def test_signed_link_a_stranger_cannot_disarm_or_cut_the_thrust(tmp_path: Path) 
             report = await stranger_report(proc)
             return {"report": report, "refused": emu.signing_refused, "armed": all(armed),
                     "mode": emu.fc.mode.name, "min_thrust": min(thrust),
-                    "ours": ap.health().error_counts.get("signature", 0)}
+                    "ours": ap.health().error_counts.get("signature", 0),
+                    "commands": emu.received.get("COMMAND_LONG", 0) - commands0,
+                    "setpoints_extra": (emu.received.get("SET_ATTITUDE_TARGET", 0) - setpoints0)
+                    - (ap.link_status().setpoints_sent - sent0)}
         finally:
             await ap.close()
             await emu.stop()
 
     r = run(main())
     print(r)
-    n = r["report"]["sent"]
     refused = r["refused"]
-    assert refused["unsigned"] >= 0.45 * n * 0.9 and refused["bad_signature"] >= 0.25 * n * 0.9, r
-    assert refused["replayed"] >= 0.25 * n * 0.9, r
+    # every stranger's frame that arrived was refused: no command, no extra setpoint taken
+    # (on a loaded machine the kernel drops part of the 400/s before the emulator reads)
+    assert r["commands"] == 0 and r["setpoints_extra"] == 0, r
+    assert min(refused.values()) > 0, r  # each kind seen and refused by its own reason
+    assert refused["unsigned"] >= refused["bad_signature"] and refused["unsigned"] >= refused["replayed"]
     # never disarmed, never a zero-thrust setpoint believed (the companion's hover is 0.5)
     assert r["armed"] and r["mode"] == "OFFBOARD" and r["min_thrust"] > 0.4, r
     assert r["ours"] == 0

@@ -180,8 +180,8 @@ def test_a_physically_consistent_flight_passes_the_gate_untouched() -> None:
         roll = 0.5 * math.sin(4.0 * t)
         x = 3.0 * t + 0.125 * math.sin(8.0 * t)  # accel up to 8 m/s^2
         vx = 3.0 + math.cos(8.0 * t)
-        feed(ap, p.attitude_encode(k, roll, 0.0, 0.0, 2.0 * math.cos(4.0 * t), 0.0, 0.0),
-             p.local_position_ned_encode(k, x, 0.0, -2.0, vx, 0.0, 0.0))
+        feed(ap, p.attitude_encode(4 * k, roll, 0.0, 0.0, 2.0 * math.cos(4.0 * t), 0.0, 0.0),
+             p.local_position_ned_encode(4 * k, x, 0.0, -2.0, vx, 0.0, 0.0))
     st = ap.link_status()
     assert st.implausible == 0, st.last_implausible
     s = ap.latest_state()
@@ -219,7 +219,7 @@ def test_forged_roll_and_position_offset_are_refused_and_counted() -> None:
     assert ap.link_status().implausible == 9
     # after a real outage the resumed stream is believed again (the bounds grow with dt)
     clock.t += 2.0
-    feed(ap, p.local_position_ned_encode(10, 2.0, 0.5, -2.5, 0.5, 0.0, 0.0))
+    feed(ap, p.local_position_ned_encode(2050, 2.0, 0.5, -2.5, 0.5, 0.0, 0.0))  # stamped 2 s on
     s = ap.latest_state()
     assert s is not None and s.position_m == pytest.approx((2.0, -0.5, 2.5), abs=1e-6)
 

@@ -599,7 +599,8 @@ class MavlinkAutopilot(AsyncDevice):
         if self._refuse("ATTITUDE", att + rate):
             return
         att_flu, rate_flu = frames.euler_frd_to_flu(att), frames.rate_frd_to_flu(rate)
-        if self._implausible(self._gate.check_attitude(self._clock(), att_flu, rate_flu)):
+        if self._implausible(self._gate.check_attitude(self._clock(), att_flu, rate_flu,
+                                                       stamp_s=m.time_boot_ms * 1e-3)):
             return
         self._att = att_flu
         self._rate = rate_flu
@@ -616,7 +617,8 @@ class MavlinkAutopilot(AsyncDevice):
             return
         att_flu = frames.euler_from_quaternion(frames.quaternion_frd_to_flu(q_frd))
         rate_flu = frames.rate_frd_to_flu(rate)
-        if self._implausible(self._gate.check_attitude(self._clock(), att_flu, rate_flu)):
+        if self._implausible(self._gate.check_attitude(self._clock(), att_flu, rate_flu,
+                                                       stamp_s=m.time_boot_ms * 1e-3)):
             return
         self._att = att_flu
         self._rate = rate_flu
@@ -629,7 +631,8 @@ class MavlinkAutopilot(AsyncDevice):
         if self._refuse("LOCAL_POSITION_NED", pos + vel):
             return
         pos_w, vel_w = frames.ned_to_zup(pos), frames.ned_to_zup(vel)
-        if self._implausible(self._gate.check_position(self._clock(), pos_w, vel_w)):
+        if self._implausible(self._gate.check_position(self._clock(), pos_w, vel_w,
+                                                       stamp_s=m.time_boot_ms * 1e-3)):
             return
         self._pos = pos_w
         self._vel = vel_w

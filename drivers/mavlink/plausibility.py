@@ -13,6 +13,10 @@ last *accepted* one of its kind, ``dt`` [s] after it on the driver's clock:
 * velocity: ``|v| <= max_speed + velocity_margin`` and
   ``|d v| <= max_accel * dt + velocity_margin`` per axis.
 
+``dt`` is the time between the two samples on the driver's clock, or on the autopilot's
+own sample stamps (``time_boot_ms``) when those are smaller: a stall of the companion
+(a loaded machine, a late event loop) must not widen the bounds, or a forged sample
+arriving after it would pass. A sample stamped before the reference counts as ``dt`` 0.
 The margins absorb the estimator's noise and a burst of samples delivered together
 (``dt`` ~ 0). An implausible sample is refused whole (the state keeps the last accepted
 values) and counted; ``run`` is the number of implausible samples since the last
@@ -77,6 +81,8 @@ class PlausibilityGate:
         self.limits = limits
         self._att: tuple[float, Vec3, Vec3] | None = None  # t, attitude, rate
         self._pos: tuple[float, Vec3, Vec3] | None = None  # t, position, velocity
+        self._att_stamp: float | None = None  # the autopilot's stamp of the reference [s]
+        self._pos_stamp: float | None = None
         self.rejected = 0
         self.rejected_attitude = 0
         self.rejected_position = 0
@@ -87,7 +93,15 @@ class PlausibilityGate:
         """Forget the reference samples (the link was re-established)."""
         self._att = None
         self._pos = None
+        self._att_stamp = self._pos_stamp = None
         self.run = 0
+
+    @staticmethod
+    def _dt(t_s: float, t0: float, stamp: float | None, stamp0: float | None) -> float:
+        dt = max(0.0, t_s - t0)
+        if stamp is not None and stamp0 is not None:
+            dt = min(dt, max(0.0, stamp - stamp0))
+        return dt
 
     def _verdict(self, reason: str) -> str:
         if reason:
@@ -99,7 +113,7 @@ class PlausibilityGate:
         return reason
 
     def check_attitude(self, t_s: float, attitude_rad: Sequence[float], rate_rad_s: Sequence[float],
-                       *, has_rate: bool = True) -> str:
+                       *, has_rate: bool = True, stamp_s: float | None = None) -> str:
         """'' if plausible (and it becomes the reference), else why not (counted)."""
         lim = self.limits
         if not lim.enabled:
@@ -115,7 +129,7 @@ class PlausibilityGate:
         ref = self._att
         if not reason and ref is not None:
             t0, a0, w0 = ref
-            dt = max(0.0, t_s - t0)
+            dt = self._dt(t_s, t0, stamp_s, self._att_stamp)
             bound = lim.max_rate_rad_s * dt + lim.attitude_margin_rad
             for i in range(3):
                 d = abs(_wrap(att[i] - a0[i]))
@@ -135,10 +149,11 @@ class PlausibilityGate:
             self.rejected_attitude += 1
         else:
             self._att = (t_s, att, rate if has_rate else (ref[2] if ref is not None else rate))
+            self._att_stamp = stamp_s
         return self._verdict(reason)
 
     def check_position(self, t_s: float, position_m: Sequence[float] | None,
-                       velocity_m_s: Sequence[float] | None) -> str:
+                       velocity_m_s: Sequence[float] | None, *, stamp_s: float | None = None) -> str:
         """'' if plausible (and it becomes the reference), else why not (counted).
 
         ``position_m`` / ``velocity_m_s`` None: that part is not in the sample."""
@@ -158,7 +173,7 @@ class PlausibilityGate:
         ref = self._pos
         if not reason and ref is not None:
             t0, p0, v0 = ref
-            dt = max(0.0, t_s - t0)
+            dt = self._dt(t_s, t0, stamp_s, self._pos_stamp)
             if pos is not None:
                 bound = 0.5 * lim.max_accel_m_s2 * dt * dt + lim.position_margin_m
                 for i in range(3):
@@ -184,9 +199,10 @@ class PlausibilityGate:
                 p_new = pos
                 v_new = vel if vel is not None else (0.0, 0.0, 0.0)
             else:
-                dt = max(0.0, t_s - ref[0])
+                dt = self._dt(t_s, ref[0], stamp_s, self._pos_stamp)
                 p_new = pos if pos is not None else tuple(  # type: ignore[assignment]
                     ref[1][i] + ref[2][i] * dt for i in range(3))
                 v_new = vel if vel is not None else ref[2]
             self._pos = (t_s, p_new, v_new)
+            self._pos_stamp = stamp_s
         return self._verdict(reason)
