@@ -203,7 +203,7 @@ def test_forged_streams_from_the_autopilot_address_are_refused_and_become_a_faul
     every refusal is counted, and the supervisor (fed what the app passes it) reacts."""
 
     async def main() -> dict[str, Any]:
-        emu = VehicleEmulator(QuadrotorPlant(QP))
+        emu = VehicleEmulator(QuadrotorPlant(QP), heartbeat_hz=4.0)
         emu.stream_intervals_s[mavlink.MAVLINK_MSG_ID_ATTITUDE] = 1 / 250
         await emu.start()
         ap = MavlinkAutopilot(MavlinkConfig(url=f"udpout:127.0.0.1:{emu.address[1]}", mass_kg=QP.mass_kg))
@@ -274,7 +274,7 @@ def test_signed_link_a_stranger_cannot_disarm_or_cut_the_thrust(tmp_path: Path) 
     (tmp_path / "k").write_bytes(key)
 
     async def main() -> dict[str, Any]:
-        emu = VehicleEmulator(QuadrotorPlant(QP), signing_key=key, signing_required=True)
+        emu = VehicleEmulator(QuadrotorPlant(QP), signing_key=key, signing_required=True, heartbeat_hz=4.0)
         await emu.start()
         ap = MavlinkAutopilot(MavlinkConfig(url=f"udpout:127.0.0.1:{emu.address[1]}", mass_kg=QP.mass_kg,
                                             signing_key_file=str(tmp_path / "k")))
