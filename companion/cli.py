@@ -338,6 +338,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
             f"platform.output_mode is '{profile.platform.output_mode}': "
             "use --profile config/app/sim-wire.yaml (attitude mode at 250 Hz, the pose streamed at 250 Hz)"
         ])
+    from companion.drivers.base import DriverConfigError
     from companion.flightlog.run_dirs import RunDirError, claim_run_dir
     from companion.runtime.app import LogDirError
 
@@ -352,7 +353,7 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
                 notifier=Notifier.from_environment(),
             )
             summary = run_app(profile, mission, options)  # type: ignore[arg-type]
-    except (LogDirError, RunDirError) as err:
+    except (LogDirError, RunDirError, DriverConfigError) as err:  # e.g. an unreadable signing key
         return _fail([str(err)])
     keys = (
         "mission",

@@ -63,6 +63,7 @@ from companion.drivers.can.mit_codec import (
 )
 from companion.drivers.can.servos import CanJointActuators
 from companion.drivers.mavlink import MavlinkAutopilot, MavlinkConfig
+from companion.drivers.mavlink.plausibility import PlausibilityLimits
 
 REPO = Path(__file__).resolve().parents[1]
 RFT_DBC = REPO / "config" / "can" / "robotous_rft.dbc"
@@ -210,7 +211,11 @@ def spliced(draw: st.DrawFn) -> list[bytes]:
 
 
 def offline_driver(**cfg: Any) -> MavlinkAutopilot:
-    """A driver that is never opened: its receive path is driven directly."""
+    """A driver that is never opened: its receive path is driven directly.
+
+    The decoders are fuzzed with random states that teleport the vehicle from frame to
+    frame, so the plausibility gate is off (tests/test_mavlink_trust.py tests it)."""
+    cfg.setdefault("plausibility", PlausibilityLimits(enabled=False))
     return MavlinkAutopilot(MavlinkConfig(url="udpout:127.0.0.1:9", **cfg))
 
 
@@ -689,8 +694,11 @@ def rft_by_hand(first: bytes, second: bytes) -> tuple[tuple[float, ...], int]:
 
 
 def prop_force_frames(frames: list[can.Message]) -> None:
+    # the decoder under test, not the plausibility gate (its own tests: test_can_attack.py):
+    # the fake clock does not move, so any change of the reading would be an infinite rate
     sensor = CanForceSensor(CanLink(CanBusConfig("virtual", "fuzz-force"), "arm.force"), RFT_DBC,
-                            "arm.force", axes=AXES, clock=FakeClock())
+                            "arm.force", axes=AXES, clock=FakeClock(),
+                            max_force_rate_n_s=1e300, max_torque_rate_nm_s=1e300)
     pending: bytes | None = None  # the newest valid first half, if it was the last data frame
     for msg in frames:
         h0 = sensor.health()
@@ -750,17 +758,20 @@ def prop_mit_codecs(case: tuple[bytes, MitLimits]) -> None:
     kind = timed(special_frame, data)
     assert kind is None or (len(data) == 8 and data[:7] == b"\xff" * 7)
     for decoder in (decode_reply, decode_command):
+        # a reply may be 6-8 bytes (6: no temperature, 7: no error code), a command only 8
+        lengths = (6, 7, 8) if decoder is decode_reply else (8,)
         try:
             out = timed(decoder, data, limits)
         except CanCodecError:
-            assert len(data) != 8
+            assert len(data) not in lengths
             continue
-        assert len(data) == 8
+        assert len(data) in lengths
         if decoder is decode_reply:
             assert _in_range(out.position_rad, limits.p_max_rad)
             assert _in_range(out.velocity_rad_s, limits.v_max_rad_s)
             assert _in_range(out.torque_nm, limits.t_max_nm)
-            assert -40 <= out.temperature_c <= 215 and 0 <= out.error_code <= 255
+            assert (math.isnan(out.temperature_c) if len(data) == 6 else -40 <= out.temperature_c <= 215)
+            assert 0 <= out.error_code <= 255
         else:
             assert _in_range(out.position_rad, limits.p_max_rad)
             assert _in_range(out.velocity_rad_s, limits.v_max_rad_s)

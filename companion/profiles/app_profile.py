@@ -43,6 +43,12 @@ class SimDevice(Strict):
     backend: Literal["sim"]
 
 
+class SimAutopilotDevice(SimDevice):
+    signing_key_file: str | None = Field(
+        None, description="with --wire: MAVLink 2 signing key (32 raw bytes or 64 hex digits) of "
+        "the vehicle emulator and the driver; unsigned, wrongly signed and replayed frames are refused")
+
+
 class MavlinkDevice(Strict):
     backend: Literal["mavlink"]
     url: str = Field(description="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD")
@@ -104,7 +110,7 @@ class CanForceDevice(Strict):
                         doc="the sensor's output rate (RFT default 200 Hz); faster readings are not believed")
 
 
-AutopilotDevice = Annotated[SimDevice | MavlinkDevice, Field(discriminator="backend")]
+AutopilotDevice = Annotated[SimAutopilotDevice | MavlinkDevice, Field(discriminator="backend")]
 JointsDevice = Annotated[SimDevice | CanJointsDevice, Field(discriminator="backend")]
 ForceDevice = Annotated[SimDevice | CanForceDevice, Field(discriminator="backend")]
 
@@ -152,6 +158,7 @@ class SafetyReactions(Strict):
     geofence: PlatformChoice = "hold"
     joint_implausible: PlatformChoice = "on_stop"
     force_implausible: PlatformChoice = "on_stop"
+    telemetry_implausible: Literal["land", "hold"] = "hold"
 
 
 class GeofenceCfg(Strict):
@@ -177,6 +184,29 @@ class GeofenceCfg(Strict):
         bounds = zip("xyz", self.min_m, self.max_m, strict=True)
         axes = ", ".join(f"{n} {lo:g} .. {hi:g}" for n, lo, hi in bounds)
         return f"{axes} m; safety.geofence"
+
+
+class TelemetryPlausibilityCfg(Strict):
+    """What the vehicle can physically do between two telemetry samples (the MAVLink
+    driver refuses a state beyond it: drivers/mavlink/plausibility.py) and when refusals
+    become the ``telemetry_implausible`` fault."""
+
+    enabled: bool = True
+    max_rate_rad_s: float = _f(6.0, unit="rad/s", gt=0.5, le=50.0,
+                               doc="body rate (PX4 MC_ROLLRATE_MAX default 220 deg/s = 3.8 rad/s)")
+    max_angular_accel_rad_s2: float = _f(300.0, unit="rad/s^2", gt=1.0, le=10_000.0,
+                                         doc="max torque / inertia: 6 N m / 0.032 kg m^2 = 190")
+    max_speed_m_s: float = _f(15.0, unit="m/s", gt=0.5, le=100.0, doc="PX4 MPC_XY_VEL_MAX default 12 m/s")
+    max_accel_m_s2: float = _f(40.0, unit="m/s^2", gt=1.0, le=500.0,
+                               doc="max thrust / mass + g: 60 N / 2.32 kg + 9.81 = 36")
+    attitude_margin_rad: float = _f(0.05, unit="rad", gt=0.0, le=0.5, doc="noise and jitter allowance")
+    rate_margin_rad_s: float = _f(0.5, unit="rad/s", gt=0.0, le=10.0, doc="noise and jitter allowance")
+    position_margin_m: float = _f(0.05, unit="m", gt=0.0, le=1.0, doc="noise and jitter allowance")
+    velocity_margin_m_s: float = _f(0.3, unit="m/s", gt=0.0, le=5.0, doc="noise and jitter allowance")
+    implausible_run: int = _f(5, unit="samples", ge=1, le=10_000, doc="refused in a row: the fault")
+    implausible_count: int = _f(20, unit="samples", ge=1, le=100_000,
+                                doc="refused within implausible_window_s: the fault")
+    implausible_window_s: float = _f(0.5, unit="s", gt=0.0, le=60.0)
 
 
 class SafetyCfg(Strict):
@@ -208,6 +238,9 @@ class SafetyCfg(Strict):
         doc="this many samples a driver did not believe within implausible_window_s: a fault")
     implausible_window_s: float = _f(0.1, unit="s", gt=0.0, le=60.0,
                                      doc="window of implausible_count (a leaky count)")
+    airborne_height_m: float = _f(0.3, unit="m", gt=0.0, le=10.0,
+                                  doc="climbed this far since arming: a disarm is unexpected_disarm")
+    telemetry: TelemetryPlausibilityCfg = TelemetryPlausibilityCfg()
     geofence: GeofenceCfg = GeofenceCfg()
     reactions: SafetyReactions = SafetyReactions()
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from companion.control.state_predictor import SampleAge
 from companion.control.trajectory import QuinticSegment
@@ -84,6 +85,11 @@ class ArmInputs:
     joint_reply_age_s: tuple[float, ...]
     joint_implausible: int  # servo replies the driver did not believe, so far
     force_implausible: int  # force readings the driver did not believe, so far
+    # a MAVLink autopilot's trust counters and its record of the companion's last request
+    # (None for a backend without them: the supervisor's rules that need them stay off)
+    telemetry_implausible: int | None = None
+    telemetry_implausible_run: int | None = None
+    commanded: Any = None  # CommandedState: armed, modes_ok, seq
 
 
 @dataclass
@@ -94,8 +100,14 @@ class ArmDevices:
     joints: JointActuators
     force_sensor: ForceSensor
 
+    def __post_init__(self) -> None:
+        # a MAVLink driver's extras (link_status, last_commanded), looked up once
+        self._link_status: Callable[[], Any] | None = getattr(self.autopilot, "link_status", None)
+        self._last_commanded: Callable[[], Any] | None = getattr(self.autopilot, "last_commanded", None)
+
     def read(self) -> ArmInputs:
         j = self.joints
+        link = self._link_status() if self._link_status is not None else None
         return ArmInputs(
             self.autopilot.latest_state(),
             self.autopilot.status(),
@@ -104,6 +116,9 @@ class ArmDevices:
             tuple(j.reply_age_s(i) for i in range(j.joint_count)),
             j.implausible_total(),
             self.force_sensor.implausible_total(),
+            None if link is None else link.implausible,
+            None if link is None else link.implausible_run,
+            self._last_commanded() if self._last_commanded is not None else None,
         )
 
 
@@ -298,6 +313,11 @@ class ArmLoop:
             autopilot_decision=status.autopilot_decision,
             joint_implausible=inputs.joint_implausible,
             force_implausible=inputs.force_implausible,
+            telemetry_implausible=inputs.telemetry_implausible,
+            telemetry_implausible_run=inputs.telemetry_implausible_run,
+            commanded_armed=None if inputs.commanded is None else inputs.commanded.armed,
+            commanded_modes=None if inputs.commanded is None else inputs.commanded.modes_ok,
+            commanded_seq=None if inputs.commanded is None else inputs.commanded.seq,
         )
 
     def _apply(self, t: float, reaction: Reaction, js: JointSample | None) -> None:

@@ -264,10 +264,13 @@ class CanJointActuators(AsyncDevice):
                     "EXIT frame not sent"
                 )
         deadline = t0 + self._enable_timeout_s
+        # and on the wall clock too: the driver's clock may be a simulated world's that no
+        # longer moves at shutdown (--wire), which must not hang the stop
+        wall_deadline = time.monotonic() + self._enable_timeout_s
         while waiting:
             self._link.poll()
             waiting = [i for i in waiting if self._stamp[i] < t0]
-            if not waiting or self._clock() >= deadline:
+            if not waiting or self._clock() >= deadline or time.monotonic() >= wall_deadline:
                 break
             await asyncio.sleep(0.0005)
         for i in waiting:
