@@ -17,3 +17,9 @@ platform:
     surface: {alpha1: 1.3125, beta1: 0.0625, mu1: 3, nu1: 5, eps: 0.001}
     reaching: {alpha2: 0.3125, beta2: 0.0625, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.025, boundary_layer: 0.02}
   y: *xy_autopilot
+  # rbfnn: the x/y/z residual network learns at a fifth of the free-flight rate. At the
+  # full rate (5) its learnt acceleration chases the attitude lag and the hold grows into
+  # an oscillation (PX4 model, MC_PITCH_P 4: +-0.4 m after 15 s, then the geofence;
+  # ArduCopter model at ATC_INPUT_TC 0.3 s the same); at 1 both hold within 5 mm.
+  network:
+    learning_rate: 1.0

@@ -7,6 +7,6 @@
 include: [sim-wire.yaml, ../autopilot-attitude.yaml]
 sim:
   autopilot_model: ardupilot
-  autopilot_params: {ATC_INPUT_TC: 0.15}   # stock; GUID_TIMEOUT 3 s, ANGLE_MAX 30 deg
+  autopilot_params: {ATC_INPUT_TC: 0.15}   # stock, as every other ATC_* (GUID_TIMEOUT 3 s, ANGLE_MAX 30 deg)
 estimation:
   autopilot_attitude_tc_s: 0.15            # = ATC_INPUT_TC (the shaping dominates the lag)

@@ -8,6 +8,6 @@
 include: [sim-wire.yaml, ../autopilot-attitude.yaml]
 sim:
   autopilot_model: px4
-  autopilot_params: {MC_ROLL_P: 4.0, MC_PITCH_P: 4.0, MPC_THR_HOVER: 0.49}
+  autopilot_params: {MC_ROLL_P: 4.0, MC_PITCH_P: 4.0, MPC_THR_HOVER: 0.49}   # rate PIDs stock
 estimation:
   autopilot_attitude_tc_s: 0.25            # ~ 1 / MC_ROLL_P
