@@ -99,7 +99,7 @@ def flight_metrics(log_path: Path | str, *, max_tilt_rad: float = 0.35, airborne
     hold_rms = hold_dur = hold_sat = hold_p2p = math.nan
     window = _phase_window(events, "goto")
     if window is not None:
-        in_goto = (t >= window[0]) & (t <= window[1])
+        in_goto = (t >= window[0]) & (t < window[1])
         if np.any(in_goto):
             final = sp[in_goto][-1]
             held = in_goto & np.all(np.abs(sp - final) < 1e-9, axis=1)
