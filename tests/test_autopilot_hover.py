@@ -11,12 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from companion.study.flight_metrics import FlightMetrics, flight_metrics
 from companion.flightlog.recorder import Recorder
 from companion.mission.phases import load_mission
 from companion.profiles.app_profile import APP_DIR, load_app_profile
 from companion.profiles.profile import ProfileError
 from companion.runtime.app import AppOptions, run_app
+from companion.study.flight_metrics import FlightMetrics, flight_metrics
 
 
 def _fly(tmp_path: Path, profile_name: str, overrides: list[str]) -> tuple[dict, FlightMetrics]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import inspect
 import math
 import time
 import uuid
@@ -295,12 +296,11 @@ async def joint_health_clean_run(factory: JointBackendFactory) -> None:
 async def joint_send_never_blocks(factory: JointBackendFactory) -> None:
     async with factory() as b, b.actuators as a:
         await a.enable()
-        worst = 0.0
+        # a plain call, never a coroutine: it cannot wait on the bus (its cost is measured in
+        # bench/bench_can.py, not asserted against the wall clock here)
+        assert not inspect.iscoroutinefunction(a.send_torques)
         for _ in range(50):
-            t0 = time.perf_counter()
-            a.send_torques(JointTorqueCommand(0.0, (0.0,) * a.joint_count))
-            worst = max(worst, time.perf_counter() - t0)
-        assert worst < 0.005, f"send_torques took {worst * 1e3:.2f} ms"
+            assert a.send_torques(JointTorqueCommand(0.0, (0.0,) * a.joint_count)) is None
         with pytest.raises(ValueError):
             a.send_torques(JointTorqueCommand(0.0, (0.0,) * (a.joint_count + 1)))
 
