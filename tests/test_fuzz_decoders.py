@@ -583,7 +583,8 @@ def check_servo_state(act: CanJointActuators) -> None:
         assert _in_range(d * (act._pos[i] - off), lim.p_max_rad)
         assert _in_range(act._vel[i], lim.v_max_rad_s)
         assert _in_range(act._tau[i], lim.t_max_nm)
-        assert -40.0 <= act._temp[i] <= 215.0
+        # a 6-byte reply carries no temperature: NaN, never a made-up number
+        assert math.isnan(act._temp[i]) or -40.0 <= act._temp[i] <= 215.0
         assert 0 <= act._err[i] <= 255
     s = act.latest()
     if s is not None:
@@ -623,7 +624,11 @@ def prop_servo_frames(frames: list[can.Message]) -> None:
             assert act._pos[i] == pytest.approx(j.direction * (r.position_rad + half_p) + j.zero_offset_rad)
             assert act._vel[i] == pytest.approx(j.direction * (r.velocity_rad_s + half_v))
             assert act._tau[i] == pytest.approx(j.direction * (r.torque_nm + half_t))
-            assert act._temp[i] == r.temperature_c and act._err[i] == r.error_code
+            if math.isnan(r.temperature_c):
+                assert math.isnan(act._temp[i])
+            else:
+                assert act._temp[i] == r.temperature_c
+            assert act._err[i] == r.error_code
         check_servo_state(act)
 
 
