@@ -205,6 +205,8 @@ class ArmAxes(Strict):
 
 class ArmControl(ArmAxes):
     rate_hz: float = _f(unit="Hz", ge=100.0, le=5000.0)
+    inertia_scaled_reaching: bool = Field(
+        False, description="reaching gains in 1/s, shaped by the nominal inertia (not for paper_gains)")
     impedance: ImpedanceCfg
     network: ResidualNetworkCfg
     paper_gains: ArmAxes

@@ -61,31 +61,25 @@ platform:
 
 arm:
   rate_hz: 1000.0
-  # The arm's reaching and robust terms are forces/torques (Eq. 49: F = Delta + K(r)), so
-  # their slope over the axis' inertia times the 1 ms period must stay well below 1: the
-  # light third link (about 0.01 kg m^2) takes only a few N m s/rad.
-  # Here lambda ~ 200 /s everywhere and kappa ~ B_axis * 200 (N s/m or N m s/rad), with
-  # B_axis the nominal inertia seen by the axis at the contact posture: B_eta diagonal
-  # (0.68 kg, 0.28 kg, 0.026 kg m^2) in task space, B diagonal (0.12, 0.044, 0.0096 kg m^2)
-  # in joint space; (kappa / B_axis + lambda) * 1 ms = 0.4 keeps the 1 kHz loop smooth.
-  joint1:
+  # Reaching gains in acceleration units [1/s], shaped by the nominal inertia: the law is
+  # F = B_eta (eta_r_ddot - K(s)) + ..., so every axis sees s_dot = -K(s) whatever its
+  # inertia and the coupling between the axes (companion/control/arm_controller.py). With
+  # torque-unit gains sized per axis (kappa_i / B_ii = 200 /s) the off-diagonal inertia of
+  # the light wrist gave the sampled loop an eigenvalue near -3.8 at 1 kHz: a torque that
+  # flipped every step. Slopes at zero: surface lambda = alpha1 + 1.2 beta1 eps^-0.4 =
+  # 200 /s, reaching kappa = 1.2 alpha2 eps^-0.4 + robust / boundary_layer = 100 + 100 =
+  # 200 /s; (lambda + kappa) T = 0.4 at 1 kHz, 0.8 at 500 Hz (the bound is 2).
+  # `companion.study.stability` measures the sampled loop's eigenvalues: spectral radius
+  # of the fast modes and no eigenvalue below -0.3 at 500, 1000 and 2000 Hz.
+  inertia_scaled_reaching: true
+  joint1: &arm_axis
     surface: &arm_surface {alpha1: 80.0, beta1: 6.3, mu1: 3, nu1: 5, eps: 0.001}
-    reaching: {alpha2: 1.2, beta2: 0.5, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 0.12, boundary_layer: 0.01}
-  joint2:
-    surface: *arm_surface
-    reaching: {alpha2: 0.44, beta2: 0.2, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 0.044, boundary_layer: 0.01}
-  joint3:
-    surface: *arm_surface
-    reaching: {alpha2: 0.095, beta2: 0.05, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 0.0095, boundary_layer: 0.01}
-  task_x:
-    surface: *arm_surface
-    reaching: {alpha2: 7.0, beta2: 2.0, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 0.66, boundary_layer: 0.01}
-  task_z:
-    surface: *arm_surface
-    reaching: {alpha2: 2.8, beta2: 1.0, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 0.28, boundary_layer: 0.01}
-  task_phi:
-    surface: *arm_surface
-    reaching: {alpha2: 0.26, beta2: 0.1, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 0.026, boundary_layer: 0.01}
+    reaching: {alpha2: 10.0, beta2: 4.0, mu2: 0.6, nu2: 1.6667, eps: 0.005, robust: 1.0, boundary_layer: 0.01}
+  joint2: *arm_axis
+  joint3: *arm_axis
+  task_x: *arm_axis
+  task_z: *arm_axis
+  task_phi: *arm_axis
   impedance:          # Table 1: m, l, k = 1, 500, 1000; k_t, l_t = 10000, 10
     mass_kg: 1.0
     damping_n_s_m: 500.0

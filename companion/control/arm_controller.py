@@ -30,6 +30,23 @@ Variants (``ArmVariant``):
   the wall's response would put a second integrator into that loop. Its update
   ``W_dot = -Gamma h (J^-1 s)^T`` follows from ``L = 1/2 s^T B_eta s + 1/2 tr(W~^T Gamma^-1 W~)``
   with the network output in joint-torque space.
+
+Inertia-shaped reaching (``ArmGains.inertia_scaled_reaching``, an addition to the paper;
+the ``ngftsmc`` and ``rbfnn`` gains of ``config/gains.yaml`` use it): Eq. 49's ``K`` is
+diagonal in task space, but the plant's ``B_eta`` is not, so the sampled loop
+``s[k+1] ~ (I - T B_eta^-1 K) s[k]`` has an eigenvalue of ``B_eta^-1 K`` far above the
+per-axis ``kappa_i / B_ii`` the gains were sized with (the light wrist couples to the
+other joints): at 1 kHz the nominal loop had an eigenvalue near -3.8 and settled into a
+period-2 torque alternation (0.2-0.35 N m per step) limited only by the reaching law's
+fractional power. With ``K = B_eta(q) K_a(s)`` and ``K_a`` in 1/s the law reads
+
+    F_eta = B_eta (eta_r_ddot - K_a(s)) + H_eta eta_r_dot + V_eta + F_c,
+
+so ``K_a`` is simply subtracted from the reference acceleration (``J^T B_eta K_a =
+B J^-1 K_a``: no extra model evaluation) and every axis sees ``s_dot = -K_a(s)``; in
+discrete time ``(lambda + kappa) T < 2`` with ``lambda``, ``kappa`` the slopes of the
+surface and of ``K_a`` at zero. ``companion.study.stability`` measures the eigenvalues of
+the sampled closed loop (controller + plant) to check it.
 """
 
 from __future__ import annotations
@@ -78,6 +95,9 @@ class ArmGains:
     task_surface: tuple[SurfaceGains, SurfaceGains, SurfaceGains]
     task_reaching: tuple[ReachingGains, ReachingGains, ReachingGains]
     torque_limit_nm: Triple = (18.0, 18.0, 18.0)
+    # True: the reaching gains are accelerations [1/s] and K(s) is shaped by the nominal
+    # inertia (see ArmController.step); False: forces/torques as Eq. 49 prints them.
+    inertia_scaled_reaching: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,16 +235,23 @@ class ArmController:
         if self.variant is ArmVariant.RBFNN_PAPER:
             tau = self._paper_law(dt, task, e, ed, ref, s, (k0, k1, k2), jac if task else None)
         else:
+            if self.gains.inertia_scaled_reaching:
+                # K(s) in acceleration units, shaped by the inertia: J^T B_eta K = B J^-1 K,
+                # i.e. K enters as a reference acceleration (module docstring)
+                a0, a1, a2 = a0 - k0, a1 - k1, a2 - k2
+                f0, f1, f2 = 0.0, 0.0, 0.0
+            else:
+                f0, f1, f2 = k0, k1, k2
             if task:
                 jac_inv = inverse3(jac)
                 qd_r = mat_vec(jac_inv, (v0, v1, v2))
                 jd_qdr = mat_vec(jac_dot, qd_r)
                 qdd_r = mat_vec(jac_inv, (a0 - jd_qdr[0], a1 - jd_qdr[1], a2 - jd_qdr[2]))
-                force_term = mat_t_vec(jac, (meas.contact_force_n - k0, -k1, -k2))
+                force_term = mat_t_vec(jac, (meas.contact_force_n - f0, -f1, -f2))
                 s_joint = mat_vec(jac_inv, s)
             else:
                 qd_r, qdd_r = (v0, v1, v2), (a0, a1, a2)
-                force_term = (-k0, -k1, -k2)
+                force_term = (-f0, -f1, -f2)
                 s_joint = s
             model_tau = self.model.inverse_dynamics(q, qd, qd_r, qdd_r, meas.gravity_xz)
             t0 = model_tau[0] + force_term[0]

@@ -132,6 +132,7 @@ def build_arm_controller(profile: ControlProfile, variant: ControllerVariant) ->
         task_surface=(task[0].surface, task[1].surface, task[2].surface),
         task_reaching=(task[0].reaching, task[1].reaching, task[2].reaching),
         torque_limit_nm=profile.vehicle.arm.torque_limit_nm,
+        inertia_scaled_reaching=a.inertia_scaled_reaching and variant is not ControllerVariant.RBFNN_PAPER,
     )
     n = a.network
     residual = ResidualNetworkConfig(
