@@ -175,6 +175,25 @@ class ImpedanceCfg(Strict):
                                   doc="the trim integrates only while the force error is below this")
 
 
+class WallTrackerCfg(Strict):
+    """``companion.control.wall_estimator.ContactWallTracker`` (online wall position and stiffness)."""
+
+    enabled: bool = Field(False, description="estimate the wall online (else the assumed wall and k_t)")
+    initial_stiffness_n_m: float = _f(100_000.0, unit="N/m", gt=0.0, le=1e7, doc="k_hat before identification")
+    min_stiffness_n_m: float = _f(300.0, unit="N/m", gt=0.0, le=1e7)
+    max_stiffness_n_m: float = _f(1e6, unit="N/m", gt=0.0, le=1e8)
+    touch_force_n: float = _f(0.2, unit="N", gt=0.0, le=10.0)
+    search_speed_m_s: float = _f(0.005, unit="m/s", ge=0.0, le=0.1)
+    max_search_m: float = _f(0.02, unit="m", ge=0.0, le=0.1)
+    forgetting: float = _f(0.9995, unit="-", gt=0.9, le=1.0, doc="RLS forgetting factor per tick")
+    min_rate_n_s: float = _f(0.2, unit="N/s", ge=0.0, le=100.0, doc="identify only while |dF_d/dt| exceeds")
+    min_force_n: float = _f(0.5, unit="N", ge=0.0, le=50.0)
+    wall_bandwidth_hz: float = _f(30.0, unit="Hz", gt=0.0, le=200.0)
+    trim_rate_1_s: float = _f(1.0, unit="1/s", ge=0.0, le=20.0)
+    max_trim_m: float = _f(0.001, unit="m", ge=0.0, le=0.01)
+    trim_band_n: float = _f(0.5, unit="N", gt=0.0, le=50.0)
+
+
 class ResidualNetworkCfg(Strict):
     centres: int = _f(unit="-", ge=1, le=256)
     width: float = _f(unit="-", gt=0.0, le=100.0)
@@ -208,6 +227,7 @@ class ArmControl(ArmAxes):
     inertia_scaled_reaching: bool = Field(
         False, description="reaching gains in 1/s, shaped by the nominal inertia (not for paper_gains)")
     impedance: ImpedanceCfg
+    wall_tracker: WallTrackerCfg = WallTrackerCfg()
     network: ResidualNetworkCfg
     paper_gains: ArmAxes
     paper_network: ArmPaperNetworkCfg
@@ -224,8 +244,12 @@ class PlantCfg(Strict):
     rotor_inertia_kg_m2: float = _f(0.0, unit="kg m^2", ge=0.0, le=1e-2)
     rotor_speed_rad_s: float = _f(0.0, unit="rad/s", ge=-5000.0, le=5000.0)
     joint_damping_nm_s: float = _f(0.0, unit="N m s", ge=0.0, le=10.0)
-    wall_stiffness_n_m: float = _f(unit="N/m", gt=0.0, le=1e7)
-    wall_damping_n_s_m: float = _f(unit="N s/m", ge=0.0, le=1e5)
+    wall_stiffness_n_m: float = _f(unit="N/m", ge=100.0, le=1e7, doc="true wall stiffness")
+    wall_damping_n_s_m: float = _f(unit="N s/m", ge=0.0, le=1e5, doc="true wall damping")
+    wall_offset_m: float = _f(0.0, unit="m", ge=-0.02, le=0.02,
+                              doc="the true wall this far beyond where the mission assumes it")
+    wall_motion_amplitude_m: float = _f(0.0, unit="m", ge=0.0, le=0.005, doc="the wall moves along x")
+    wall_motion_hz: float = _f(0.0, unit="Hz", ge=0.0, le=20.0, doc="its frequency")
 
 
 class SensorsCfg(Strict):

@@ -80,6 +80,8 @@ arm:
   task_x: *arm_axis
   task_z: *arm_axis
   task_phi: *arm_axis
+  wall_tracker:       # the wall found online (companion/control/wall_estimator.py)
+    enabled: true
   impedance:          # Table 1: m, l, k = 1, 500, 1000; k_t, l_t = 10000, 10
     mass_kg: 1.0
     damping_n_s_m: 500.0

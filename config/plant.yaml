@@ -11,6 +11,11 @@ plant:
   joint_damping_nm_s: 0.0
   wall_stiffness_n_m: 10000.0      # Table 1 k_t
   wall_damping_n_s_m: 10.0         # Table 1 l_t
+  # The true wall against the one the mission and the controller assume (they never read
+  # these): this far beyond the assumed position [m], moving along x by A sin(2 pi f t).
+  wall_offset_m: 0.0
+  wall_motion_amplitude_m: 0.0     # arm scenarios only
+  wall_motion_hz: 0.0
 sensors:
   enabled: false
   # Force/torque sensor at the tool.

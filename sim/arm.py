@@ -225,21 +225,27 @@ class ArmPlant:
         self._gamma_g = tuple(self.params.gravity_m_s2 * g for g in c.gamma)
         self._lengths = tuple(float(v) for v in self.params.link_lengths_m)
         self._damping = tuple(float(v) for v in self.params.joint_damping_nm_s)
-        if wall is not None:
-            self._wall_coeffs: tuple[float, ...] | None = (
-                wall.x_wall_m,
-                wall.stiffness_n_m,
-                wall.damping_n_s_m,
-                wall.friction_coeff,
-                wall.friction_reg_speed_m_s,
-            )
-        else:
-            self._wall_coeffs = None
+        self._wall_coeffs: tuple[float, ...] | None = None
+        self._set_wall(wall)
         self._tau: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._x: list[float] = [float(v) for v in q0] + [float(v) for v in qd0]
         self.contact_force_n = 0.0
         self.tool_force_n: tuple[float, float] = (0.0, 0.0)
         self._update_contact()
+
+    def _set_wall(self, wall: WallContact | None) -> None:
+        self.wall = wall
+        if wall is not None:
+            self._wall_coeffs = (
+                wall.surface_m,
+                wall.stiffness_n_m,
+                wall.damping_n_s_m,
+                wall.friction_coeff,
+                wall.friction_reg_speed_m_s,
+                wall.surface_velocity_m_s,
+            )
+        else:
+            self._wall_coeffs = None
 
     # ---- state access ----------------------------------------------------------------
 
@@ -301,7 +307,7 @@ class ArmPlant:
         kinetic = 0.5 * float(qd @ mass_matrix(self.params, q) @ qd)
         elastic = 0.0
         if self.wall is not None:
-            pen = self.ee_position()[0] - self.wall.x_wall_m
+            pen = self.ee_position()[0] - self.wall.surface_m
             if pen > 0.0:
                 elastic = 0.5 * self.wall.stiffness_n_m * pen * pen
         return kinetic + potential_energy(self.params, q) + elastic
@@ -334,7 +340,7 @@ class ArmPlant:
         pen = px - wc[0]
         if pen <= 0.0:
             return 0.0, 0.0
-        normal = wc[1] * pen + wc[2] * vx
+        normal = wc[1] * pen + wc[2] * (vx - wc[5])
         if normal <= 0.0:
             return 0.0, 0.0
         friction = -wc[3] * normal * math.tanh(vz / wc[4]) if wc[3] != 0.0 else 0.0
@@ -458,8 +464,13 @@ class ArmPlant:
             float(joint_torque_nm[1]) + float(disturbance_torque_nm[1]),
             float(joint_torque_nm[2]) + float(disturbance_torque_nm[2]),
         )
+        wall = self.wall
+        if wall is not None and wall.moving:  # held over the step at its middle
+            self._set_wall(wall.at(self.t_s + 0.5 * dt_s))
         self._x = self._rk4(dt_s)
         self.t_s += dt_s
+        if wall is not None and wall.moving:
+            self._set_wall(wall.at(self.t_s))
         self._update_contact()
 
     def joint_acceleration(self, joint_torque_nm: Sequence[float]) -> np.ndarray:

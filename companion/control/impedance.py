@@ -122,10 +122,17 @@ class ImpedanceOuterLoop:
 
     def step(
         self, wall_x_m: float, force_desired_n: float, force_desired_rate_n_s: float,
-        force_measured_n: float,
+        force_measured_n: float, target_stiffness_n_m: float | None = None,
     ) -> tuple[float, float, float]:
-        """Desired tool x [m], x_dot [m/s], x_ddot [m/s^2] (Eq. 35, contact space)."""
+        """Desired tool x [m], x_dot [m/s], x_ddot [m/s^2] (Eq. 35, contact space).
+
+        ``target_stiffness_n_m``: an estimate of the wall's stiffness to use for ``k_t``
+        (the target filter's time constant ``l_t / k_t`` kept); None = the configured one.
+        """
         y1, y1d, y1dd = self._target.step(force_desired_n, force_desired_rate_n_s)
+        if target_stiffness_n_m is not None:
+            scale = self.params.target_stiffness_n_m / target_stiffness_n_m
+            y1, y1d, y1dd = y1 * scale, y1d * scale, y1dd * scale
         error = force_desired_n - force_measured_n
         e, ed, edd = self._impedance.step(error)
         if self._trim_gain and abs(error) < self.params.force_trim_band_n:

@@ -33,6 +33,7 @@ from companion.control.sliding_mode import ReachingGains, SurfaceGains
 from companion.control.state_predictor import PosePredictor, PredictorConfig
 from companion.control.trajectory import quintic_blend
 from companion.control.variants import ControllerVariant
+from companion.control.wall_estimator import ContactWallTracker, WallTrackerConfig
 from companion.profile import (
     ArmControl,
     AxisCfg,
@@ -153,6 +154,23 @@ def build_impedance(profile: ControlProfile) -> ImpedanceOuterLoop:
         i.force_trim_gain_m_n_s, i.max_force_trim_m, i.force_trim_band_n,
     )
     return ImpedanceOuterLoop(params, 1.0 / profile.arm.rate_hz)
+
+
+def build_wall_tracker(profile: ControlProfile) -> ContactWallTracker | None:
+    """The online wall estimator of the contact phase, or None when ``arm.wall_tracker`` is off."""
+    w = profile.arm.wall_tracker
+    if not w.enabled:
+        return None
+    imp = profile.arm.impedance
+    cfg = WallTrackerConfig(
+        assumed_stiffness_n_m=imp.target_stiffness_n_m, initial_stiffness_n_m=w.initial_stiffness_n_m,
+        min_stiffness_n_m=w.min_stiffness_n_m, max_stiffness_n_m=w.max_stiffness_n_m,
+        touch_force_n=w.touch_force_n, search_speed_m_s=w.search_speed_m_s, max_search_m=w.max_search_m,
+        forgetting=w.forgetting, min_rate_n_s=w.min_rate_n_s, min_force_n=w.min_force_n,
+        wall_bandwidth_hz=w.wall_bandwidth_hz, trim_rate_1_s=w.trim_rate_1_s, max_trim_m=w.max_trim_m,
+        trim_band_n=w.trim_band_n,
+    )
+    return ContactWallTracker(cfg, imp.stiffness_n_m)
 
 
 def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVariant) -> VehicleController:

@@ -189,6 +189,7 @@ class _ArmLoop:
         self.profile = profile
         self.ctl = builders.build_arm_controller(profile, variant)
         self.impedance = builders.build_impedance(profile)
+        self.tracker = builders.build_wall_tracker(profile)
         self.kin = PlanarArmKinematics(profile.vehicle.arm.link_lengths_m)
         self.target = sc.approach.target
         q_goal = self.kin.inverse(*self.target)
@@ -231,8 +232,14 @@ class _ArmLoop:
             if t >= self._ramp_start_s:
                 if not self.in_contact_phase:
                     self.impedance.reset()
+                    if self.tracker is not None:
+                        self.tracker.reset(wall_x)
                     self.in_contact_phase = True
-                x_d, xd_d, xdd_d = self.impedance.step(wall_x, force_d, force_rate, force_meas)
+                stiffness = None
+                if self.tracker is not None:
+                    est = self.tracker.update(self.dt, force_meas, force_d, force_rate, self.kin.forward(q)[0])
+                    wall_x, stiffness = est.wall_x_m, est.stiffness_n_m
+                x_d, xd_d, xdd_d = self.impedance.step(wall_x, force_d, force_rate, force_meas, stiffness)
             else:
                 x_d, xd_d, xdd_d = wall_x, 0.0, 0.0
             eta_ref = (x_d, self.target[1], self.target[2])
@@ -261,13 +268,20 @@ def _task_joint_reference(kin: PlanarArmKinematics, columns: dict[str, np.ndarra
             columns["q1_d"][i], columns["q2_d"][i], columns["q3_d"][i] = q
 
 
+def _true_wall(profile: StudyProfile, assumed_x_m: float) -> WallContact:
+    """The simulated wall: ``plant.wall_*`` (the controllers only know ``assumed_x_m``)."""
+    p = profile.plant
+    return WallContact(assumed_x_m + p.wall_offset_m, p.wall_stiffness_n_m, p.wall_damping_n_s_m,
+                       motion_amplitude_m=p.wall_motion_amplitude_m, motion_hz=p.wall_motion_hz)
+
+
 def _run_arm(profile: StudyProfile, variant: builders.ControllerVariant, progress: Progress | None
              ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     sc = profile.scenario
     assert sc.approach is not None
     rng = np.random.default_rng(sc.seed)
-    wall_x = sc.approach.target[0]
-    wall = WallContact(wall_x, profile.plant.wall_stiffness_n_m, profile.plant.wall_damping_n_s_m)
+    wall_x = sc.approach.target[0]  # where the controller believes the wall is
+    wall = _true_wall(profile, wall_x)
     plant = ArmPlant(builders.plant_arm_params(profile, rng), q0=sc.approach.start_joints_rad, wall=wall)
     loop = _ArmLoop(profile, variant)
     force_sensor, _, encoders = _sensors(profile, sc.seed)
@@ -333,7 +347,10 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     quad_params = builders.plant_quadrotor_params(profile, rng, body_mass)
     mount = vehicle.arm.mount_offset_m
     wall_x_world = sc.flight.target_position_m[0] + mount[0] + sc.approach.target[0]
-    wall = WallContact(wall_x_world, profile.plant.wall_stiffness_n_m, profile.plant.wall_damping_n_s_m)
+    if profile.plant.wall_motion_amplitude_m > 0.0 and profile.plant.wall_motion_hz > 0.0:
+        raise ValueError("plant.wall_motion_amplitude_m: a moving wall is simulated in arm scenarios only "
+                         "(set it to 0 for a coupled scenario)")
+    wall = _true_wall(profile, wall_x_world)
     plant = CoupledPlant(quad_params, arm_params, mount_offset_body_m=mount, wall=wall,
                          q0=sc.approach.start_joints_rad, position_m=sc.flight.start_position_m, ground=False)
     vc = builders.build_vehicle_controller(profile, variant)
