@@ -179,7 +179,8 @@ class WallTrackerCfg(Strict):
     """``companion.control.wall_estimator.ContactWallTracker`` (online wall position and stiffness)."""
 
     enabled: bool = Field(False, description="estimate the wall online (else the assumed wall and k_t)")
-    initial_stiffness_n_m: float = _f(100_000.0, unit="N/m", gt=0.0, le=1e7, doc="k_hat before identification")
+    initial_stiffness_n_m: float = _f(100_000.0, unit="N/m", gt=0.0, le=1e7,
+                                      doc="k_hat before identification")
     min_stiffness_n_m: float = _f(300.0, unit="N/m", gt=0.0, le=1e7)
     max_stiffness_n_m: float = _f(1e6, unit="N/m", gt=0.0, le=1e8)
     touch_force_n: float = _f(0.2, unit="N", gt=0.0, le=10.0)

@@ -199,7 +199,8 @@ class ContactWallTracker:
         error = force_desired_n - force_n
         if (self._identified and abs(error) < c.trim_band_n and abs(force_desired_rate_n_s) <= c.min_rate_n_s
                 and force_desired_n > c.min_force_n):
-            k_series = WallPositionEstimator.series_stiffness(self.impedance_stiffness_n_m, self.stiffness_n_m)
+            k_series = WallPositionEstimator.series_stiffness(
+                self.impedance_stiffness_n_m, self.stiffness_n_m)
             trim = self.trim_m + dt * c.trim_rate_1_s * error / k_series
             self.trim_m = max(-c.max_trim_m, min(c.max_trim_m, trim))
         return WallEstimate(self.wall_x_m + self.trim_m, self.stiffness_n_m, True)

@@ -237,7 +237,8 @@ class _ArmLoop:
                     self.in_contact_phase = True
                 stiffness = None
                 if self.tracker is not None:
-                    est = self.tracker.update(self.dt, force_meas, force_d, force_rate, self.kin.forward(q)[0])
+                    tool_x = self.kin.forward(q)[0]
+                    est = self.tracker.update(self.dt, force_meas, force_d, force_rate, tool_x)
                     wall_x, stiffness = est.wall_x_m, est.stiffness_n_m
                 x_d, xd_d, xdd_d = self.impedance.step(wall_x, force_d, force_rate, force_meas, stiffness)
             else:
