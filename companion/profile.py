@@ -178,7 +178,7 @@ class ImpedanceCfg(Strict):
 class WallTrackerCfg(Strict):
     """``companion.control.wall_estimator.ContactWallTracker`` (online wall position and stiffness)."""
 
-    enabled: bool = Field(False, description="estimate the wall online (else the assumed wall and k_t)")
+    enabled: bool = False  # estimate the wall online (else the assumed wall and k_t)
     initial_stiffness_n_m: float = _f(100_000.0, unit="N/m", gt=0.0, le=1e7,
                                       doc="k_hat before identification")
     min_stiffness_n_m: float = _f(300.0, unit="N/m", gt=0.0, le=1e7)
@@ -225,8 +225,7 @@ class ArmAxes(Strict):
 
 class ArmControl(ArmAxes):
     rate_hz: float = _f(unit="Hz", ge=100.0, le=5000.0)
-    inertia_scaled_reaching: bool = Field(
-        False, description="reaching gains in 1/s, shaped by the nominal inertia (not for paper_gains)")
+    inertia_scaled_reaching: bool = False  # reaching gains in 1/s, shaped by the inertia (not paper_gains)
     impedance: ImpedanceCfg
     wall_tracker: WallTrackerCfg = WallTrackerCfg()
     network: ResidualNetworkCfg
