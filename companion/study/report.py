@@ -15,6 +15,7 @@ from companion.study.runner import StudyResult
 
 # metric, label, unit scale for the table (value shown = metric * scale)
 TABLE_ROWS: list[tuple[str, str, float]] = [
+    ("diverged_at_s", "DIVERGED at [s]", 1.0),
     ("force_error_rms_n", "force error RMS (hold) [N]", 1.0),
     ("force_error_peak_n", "force error peak (hold) [N]", 1.0),
     ("position_error_rms_m.x", "platform x error RMS [mm]", 1e3),
@@ -29,6 +30,15 @@ TABLE_ROWS: list[tuple[str, str, float]] = [
     ("ee_error_rms_m.x", "end-effector x error RMS [mm]", 1e3),
     ("ee_error_rms_m.z", "end-effector z error RMS [mm]", 1e3),
     ("joint_torque_chatter_nm", "joint torque chatter [N m]", 1.0),
+    ("torque_step_rms_nm.hold.0", "joint 1 torque step RMS (hold) [N m]", 1.0),
+    ("torque_step_rms_nm.hold.1", "joint 2 torque step RMS (hold) [N m]", 1.0),
+    ("torque_step_rms_nm.hold.2", "joint 3 torque step RMS (hold) [N m]", 1.0),
+    ("torque_step_rms_nm.run.0", "joint 1 torque step RMS (run) [N m]", 1.0),
+    ("torque_step_rms_nm.run.1", "joint 2 torque step RMS (run) [N m]", 1.0),
+    ("torque_step_rms_nm.run.2", "joint 3 torque step RMS (run) [N m]", 1.0),
+    ("force_peak_n", "force peak (run) [N]", 1.0),
+    ("release.overshoot_n", "release overshoot [N]", 1.0),
+    ("release.time_to_zero_s", "release time to zero [s]", 1.0),
     ("realtime_factor", "real-time factor [x]", 1.0),
 ]
 
@@ -92,9 +102,13 @@ def write_results(results: Sequence[StudyResult], out_dir: Path, compare: bool) 
 def comparison_table(results: Sequence[StudyResult]) -> str:
     """Paper-style table: one column per controller, and each one's ratio to the first."""
     base = results[0]
+
+    def name(r: StudyResult) -> str:
+        return f"{r.controller} (DIVERGED)" if r.metrics.get("diverged") else r.controller
+
     head = [
         "metric",
-        *[r.controller for r in results],
+        *[name(r) for r in results],
         *[f"{r.controller}/{base.controller}" for r in results[1:]],
     ]
     rows: list[list[str]] = []
@@ -104,8 +118,10 @@ def comparison_table(results: Sequence[StudyResult]) -> str:
             continue
         cells = [label] + [("-" if v is None else f"{v * scale:.4g}") for v in values]
         b = values[0]
-        for v in values[1:]:
-            ok = v is not None and b is not None and b != 0.0 and math.isfinite(b) and math.isfinite(v)
+        base_ok = not base.metrics.get("diverged")
+        for r, v in zip(results[1:], values[1:], strict=True):
+            ok = (v is not None and b is not None and b != 0.0 and math.isfinite(b) and math.isfinite(v)
+                  and base_ok and not r.metrics.get("diverged"))  # no ratio to a diverged run
             cells.append(f"{v / b:.2f}" if ok and v is not None and b is not None else "-")
         rows.append(cells)
     widths = [max(len(row[i]) for row in [head, *rows]) for i in range(len(head))]

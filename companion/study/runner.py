@@ -291,13 +291,34 @@ def _run_arm(profile: StudyProfile, variant: builders.ControllerVariant, progres
     n_ctrl = builders.integer_ratio(sc.physics_rate_hz, profile.arm.rate_hz, "arm.rate_hz")
     steps = round(sc.duration_s / dt_phys)
     rec = _Recorder(ARM_COLUMNS)
-    tau: tuple[float, float, float] = (0.0, 0.0, 0.0)
     report_every = max(1, steps // 100)
     # the disturbance is a smooth function of time: evaluate it once for the whole run
     disturbance = dist_joint.values(np.arange(steps) * dt_phys).tolist()
     ideal = not profile.sensors.enabled
     approach_end_s = sc.approach.end_s
     record = rec.add_row  # one row per arm period, in ARM_COLUMNS order
+    with _stops_on_divergence():
+        _arm_steps(steps, dt_phys, n_ctrl, ideal, plant, encoders, force_sensor, loop, wall_x, record,
+                   approach_end_s, disturbance, progress, report_every)
+    columns = rec.arrays()
+    _task_joint_reference(loop.kin, columns)
+    weights = {} if loop.ctl.network_weights is None else {"arm": loop.ctl.network_weights.copy()}
+    return columns, weights
+
+
+@contextlib.contextmanager
+def _stops_on_divergence() -> Any:
+    """A law that raised (non-finite torque, singular Jacobian) or a plant that blew up ends
+    the run there; the metrics report it as diverged at the last recorded time."""
+    with contextlib.suppress(ArithmeticError, ValueError, np.linalg.LinAlgError):
+        yield
+
+
+def _arm_steps(steps: int, dt_phys: float, n_ctrl: int, ideal: bool, plant: ArmPlant,
+               encoders: JointEncoderModel, force_sensor: ForceSensorModel, loop: _ArmLoop, wall_x: float,
+               record: Callable[[tuple[float, ...]], None], approach_end_s: float,
+               disturbance: list[list[float]], progress: Progress | None, report_every: int) -> None:
+    tau: tuple[float, float, float] = (0.0, 0.0, 0.0)
     for k in range(steps):
         t = k * dt_phys
         if k % n_ctrl == 0:
@@ -321,10 +342,6 @@ def _run_arm(profile: StudyProfile, variant: builders.ControllerVariant, progres
         plant.step(dt_phys, tau, disturbance[k])
         if progress is not None and k % report_every == 0:
             progress(k / steps)
-    columns = rec.arrays()
-    _task_joint_reference(loop.kin, columns)
-    weights = {} if loop.ctl.network_weights is None else {"arm": loop.ctl.network_weights.copy()}
-    return columns, weights
 
 
 def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, progress: Progress | None
@@ -379,69 +396,70 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     pressing = (sc.contact.ramp_start_s, sc.contact.hold_end_s)
     target = sc.approach.target
     report_every = max(1, steps // 100)
-    for k in range(steps):
-        t = k * dt_phys
-        arm_tick, plat_tick = k % n_arm == 0, k % n_plat == 0
-        if arm_tick:
-            # one pose sample per arm period: the level-frame compensation needs the attitude
-            # at the arm's rate (1 mrad of pitch is ~0.4 mm at the tool)
-            qm, qdm = encoders.measure(plant.q, plant.qd)
-            q = (float(qm[0]), float(qm[1]), float(qm[2]))
-            qd = (float(qdm[0]), float(qdm[1]), float(qdm[2]))
-            meas = _pose(pose_sensor.measure(t, plant.position_m, plant.attitude_rad, plant.velocity_m_s,
-                                             plant.euler_rate_rad_s))
-            pushing = fm if t >= sc.contact.ramp_start_s else 0.0
-            pose = vc.estimate(dt_arm, meas, q, qd, thrust, torque, pushing)
-        if plat_tick:
-            force_d, _ = builders.force_profile(t, sc.contact)
-            pos, vel, acc = flight.sample(t)
-            ref = PlatformReference((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]),
-                                    (acc[0], acc[1], acc[2]), 0.0, force_d,
-                                    in_contact=pressing[0] <= t < pressing[1])
-            cmd = vc.platform_step(dt_plat, pose, ref, reaction_feedforward=False)
-            thrust, torque = cmd.thrust_n, cmd.torque_nm
-            pt, at = plant.position_m, plant.attitude_rad
-            rec_plat.add(t, pt[0], pt[1], pt[2], pos[0], pos[1], pos[2], at[0], at[1], at[2],
-                         *cmd.attitude_rad, thrust, *applied, force_d)
-        if arm_tick:
-            fm = force_sensor.measure(t, plant.contact_force_n)
-            force_d, force_rate = builders.force_profile(t, sc.contact)
-            if t < sc.approach.end_s:
-                jp, jv, ja = arm.approach_sample(t)
-                arm_cmd = vc.arm_joint_step(dt_arm, pose, q, qd, fm, (jp[0], jp[1], jp[2]),
-                                            (jv[0], jv[1], jv[2]), (ja[0], ja[1], ja[2]))
-                q_ref: tuple[float, ...] = (jp[0], jp[1], jp[2])
-                eta_ref: tuple[float, ...] = arm.kin.forward(q_ref)
-            else:
-                # before the ramp the impedance sees zero desired and measured force: the tool
-                # reference is the wall itself
-                in_ramp = t >= sc.contact.ramp_start_s
-                goal = ContactTarget(wall_x_world, target[1], target[2], force_d if in_ramp else 0.0,
-                                     force_rate if in_ramp else 0.0)
-                arm_cmd = vc.arm_contact_step(dt_arm, pose, q, qd, fm if in_ramp else 0.0, goal)
-                eta_ref = vc.last_tool_ref
-                try:
-                    q_ref = arm.kin.inverse(*eta_ref)
-                except ValueError:
-                    q_ref = (math.nan, math.nan, math.nan)
-            tau = arm_cmd.torque_nm
-            # the arm's reaction on the body cancelled in the same cycle (see docstring)
-            applied = vc.rotor_torque(torque, pose)
-            ee = plant.ee_position_world()
-            base_true = plant.position_m + plant.rotation @ np.asarray(mount)
-            q_true = plant.q
-            att_true = plant.attitude_rad
-            rec_arm.add(t, q_true[0] - att_true[1], q_true[1], q_true[2], *q_ref,
-                        ee[0] - base_true[0], ee[2] - base_true[2], float(sum(q_true)) - att_true[1],
-                        *eta_ref, plant.contact_force_n, fm, force_d, *tau,
-                        *arm_cmd.network_torque_nm, float(t >= sc.approach.end_s))
-        elif plat_tick:
-            applied = vc.rotor_torque(torque, pose)
-        f_dist = dist_force.value(t)
-        plant.step(dt_phys, thrust, applied, tau, (f_dist[0], f_dist[1], f_dist[2]),
-                   tuple(dist_torque.value(t)), tuple(dist_joint.value(t)))
-        if progress is not None and k % report_every == 0:
-            progress(k / steps)
+    with _stops_on_divergence():
+        for k in range(steps):
+            t = k * dt_phys
+            arm_tick, plat_tick = k % n_arm == 0, k % n_plat == 0
+            if arm_tick:
+                # one pose sample per arm period: the level-frame compensation needs the attitude
+                # at the arm's rate (1 mrad of pitch is ~0.4 mm at the tool)
+                qm, qdm = encoders.measure(plant.q, plant.qd)
+                q = (float(qm[0]), float(qm[1]), float(qm[2]))
+                qd = (float(qdm[0]), float(qdm[1]), float(qdm[2]))
+                meas = _pose(pose_sensor.measure(t, plant.position_m, plant.attitude_rad, plant.velocity_m_s,
+                                                 plant.euler_rate_rad_s))
+                pushing = fm if t >= sc.contact.ramp_start_s else 0.0
+                pose = vc.estimate(dt_arm, meas, q, qd, thrust, torque, pushing)
+            if plat_tick:
+                force_d, _ = builders.force_profile(t, sc.contact)
+                pos, vel, acc = flight.sample(t)
+                ref = PlatformReference((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]),
+                                        (acc[0], acc[1], acc[2]), 0.0, force_d,
+                                        in_contact=pressing[0] <= t < pressing[1])
+                cmd = vc.platform_step(dt_plat, pose, ref, reaction_feedforward=False)
+                thrust, torque = cmd.thrust_n, cmd.torque_nm
+                pt, at = plant.position_m, plant.attitude_rad
+                rec_plat.add(t, pt[0], pt[1], pt[2], pos[0], pos[1], pos[2], at[0], at[1], at[2],
+                             *cmd.attitude_rad, thrust, *applied, force_d)
+            if arm_tick:
+                fm = force_sensor.measure(t, plant.contact_force_n)
+                force_d, force_rate = builders.force_profile(t, sc.contact)
+                if t < sc.approach.end_s:
+                    jp, jv, ja = arm.approach_sample(t)
+                    arm_cmd = vc.arm_joint_step(dt_arm, pose, q, qd, fm, (jp[0], jp[1], jp[2]),
+                                                (jv[0], jv[1], jv[2]), (ja[0], ja[1], ja[2]))
+                    q_ref: tuple[float, ...] = (jp[0], jp[1], jp[2])
+                    eta_ref: tuple[float, ...] = arm.kin.forward(q_ref)
+                else:
+                    # before the ramp the impedance sees zero desired and measured force: the tool
+                    # reference is the wall itself
+                    in_ramp = t >= sc.contact.ramp_start_s
+                    goal = ContactTarget(wall_x_world, target[1], target[2], force_d if in_ramp else 0.0,
+                                         force_rate if in_ramp else 0.0)
+                    arm_cmd = vc.arm_contact_step(dt_arm, pose, q, qd, fm if in_ramp else 0.0, goal)
+                    eta_ref = vc.last_tool_ref
+                    try:
+                        q_ref = arm.kin.inverse(*eta_ref)
+                    except ValueError:
+                        q_ref = (math.nan, math.nan, math.nan)
+                tau = arm_cmd.torque_nm
+                # the arm's reaction on the body cancelled in the same cycle (see docstring)
+                applied = vc.rotor_torque(torque, pose)
+                ee = plant.ee_position_world()
+                base_true = plant.position_m + plant.rotation @ np.asarray(mount)
+                q_true = plant.q
+                att_true = plant.attitude_rad
+                rec_arm.add(t, q_true[0] - att_true[1], q_true[1], q_true[2], *q_ref,
+                            ee[0] - base_true[0], ee[2] - base_true[2], float(sum(q_true)) - att_true[1],
+                            *eta_ref, plant.contact_force_n, fm, force_d, *tau,
+                            *arm_cmd.network_torque_nm, float(t >= sc.approach.end_s))
+            elif plat_tick:
+                applied = vc.rotor_torque(torque, pose)
+            f_dist = dist_force.value(t)
+            plant.step(dt_phys, thrust, applied, tau, (f_dist[0], f_dist[1], f_dist[2]),
+                       tuple(dist_torque.value(t)), tuple(dist_joint.value(t)))
+            if progress is not None and k % report_every == 0:
+                progress(k / steps)
     columns = {f"arm.{k}": v for k, v in rec_arm.arrays().items()}
     columns.update({f"platform.{k}": v for k, v in rec_plat.arrays().items()})
     weights = {}
