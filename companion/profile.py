@@ -206,6 +206,8 @@ class ResidualNetworkCfg(Strict):
     posture_centre_rad: Vec3 = _f(unit="rad")
     posture_scale_rad: float = _f(unit="rad", gt=0.0)
     freeze_above_force_n: float = _f(unit="N", ge=0.0, le=50.0, doc="no learning while in contact")
+    freeze_average_s: float = _f(0.0, unit="s", ge=0.0, le=60.0,
+                                 doc="frozen weights = their running mean over this (0 = last)")
 
 
 class ArmPaperNetworkCfg(Strict):

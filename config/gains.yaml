@@ -99,6 +99,7 @@ arm:
     posture_centre_rad: [0.46, 0.79, 0.31]
     posture_scale_rad: 1.0
     freeze_above_force_n: 0.05
+    freeze_average_s: 0.5   # frozen at the touch: the weights' mean, not a few-Hz disturbance
   # rbfnn-paper: Table 1 as printed (lambda1, rho1, zeta1/varsigma1 = 100, 20, 3/5;
   # lambda2, rho2, zeta2 = 20, 20, 3/5 with the second exponent 5/3, erratum 6), sgn
   # switching, D + Y = 1.0 (not given), the same law in joint space for the approach.

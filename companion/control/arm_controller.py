@@ -29,7 +29,12 @@ Variants (``ArmVariant``):
   ``freeze_above_force_n``: in contact the impedance loop owns the force, and learning on
   the wall's response would put a second integrator into that loop. Its update
   ``W_dot = -Gamma h (J^-1 s)^T`` follows from ``L = 1/2 s^T B_eta s + 1/2 tr(W~^T Gamma^-1 W~)``
-  with the network output in joint-torque space.
+  with the network output in joint-torque space. With ``freeze_average_s`` > 0 the
+  weights frozen at the contact are their running mean over that time constant, not the
+  last sample: the posture-dependent mismatch the network is for (a tool's weight) is
+  slow, while a joint disturbance of 5-10 Hz, which the weights follow while learning,
+  froze as a wrong bias at the touch (8x the plain law's force error at 0.025 N m, 10 Hz).
+  (Learning on a low-passed ``s`` instead made the adaptation loop diverge.)
 
 Inertia-shaped reaching (``ArmGains.inertia_scaled_reaching``, an addition to the paper;
 the ``ngftsmc`` and ``rbfnn`` gains of ``config/gains.yaml`` use it): Eq. 49's ``K`` is
@@ -115,6 +120,9 @@ class ResidualNetworkConfig:
     posture_centre_rad: Triple = (0.46, 0.79, 0.31)
     posture_scale_rad: float = 1.0
     freeze_above_force_n: float = 0.05
+    # learning stops with the weights averaged over this time constant [s] (0 = as they
+    # are at that tick): see the module docstring
+    freeze_average_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,6 +181,8 @@ class _Networks:
 class ArmController:
     """NGFTSMC (+RBFNN) inner loop; one ``step`` per control period (pure, no clock)."""
 
+    _average_s = 0.0
+
     def __init__(
         self,
         model: ArmModel,
@@ -188,9 +198,12 @@ class ArmController:
         self._joint_laws = _axis_laws(gains.joint_surface, gains.joint_reaching)
         self._task_laws = _axis_laws(gains.task_surface, gains.task_reaching)
         self._nets = _Networks()
+        self._w_average: np.ndarray | None = None
+        self._learning = True
         if variant is ArmVariant.RBFNN:
             cfg = residual or ResidualNetworkConfig()
             self._freeze_force_n = cfg.freeze_above_force_n
+            self._average_s = cfg.freeze_average_s
             scale = np.full(3, cfg.posture_scale_rad)
             offset = np.array(cfg.posture_centre_rad)
             self._nets.residual = RBFNetwork(
@@ -261,6 +274,8 @@ class ArmController:
             if net is not None:
                 # in contact the impedance loop owns the force: learning there would fight it
                 learn = abs(meas.contact_force_n) <= self._freeze_force_n
+                if self._average_s > 0.0:
+                    self._average_weights(net, dt, learn)
                 n0, n1, n2 = net.output_and_adapt(q, s_joint, dt, learn)
                 net_tau = (n0, n1, n2)
                 t0, t1, t2 = t0 + n0, t1 + n1, t2 + n2
@@ -281,6 +296,19 @@ class ArmController:
             network_torque_nm=net_tau,
             saturated=saturated,
         )
+
+    def _average_weights(self, net: RBFNetwork, dt: float, learn: bool) -> None:
+        """Track the weights' running mean while learning; on the tick learning stops, the
+        network continues from that mean (a disturbance of a few Hz is averaged out)."""
+        if learn:
+            w = net.weights
+            if self._w_average is None:
+                self._w_average = w
+            else:
+                self._w_average += (dt / (self._average_s + dt)) * (w - self._w_average)
+        elif self._learning and self._w_average is not None:
+            net.set_weights(self._w_average)
+        self._learning = learn
 
     def _paper_law(
         self, dt: float, task: bool, e: Sequence[float], ed: Sequence[float], ref: ArmReference,

@@ -85,6 +85,13 @@ class RBFNetwork:
         """Weights, one row per neuron (a copy, for logs and plots)."""
         return np.array(self._w)
 
+    def set_weights(self, weights: FloatArray) -> None:
+        """Replace the weights (same shape as :attr:`weights`)."""
+        rows = np.asarray(weights, dtype=float)
+        if rows.shape != (len(self._w), len(self._w[0])):
+            raise ValueError(f"weights of shape {rows.shape}, expected {(len(self._w), len(self._w[0]))}")
+        self._w = rows.tolist()
+
     def activations(self, x: Sequence[float]) -> list[float]:
         """Hidden layer ``h(X)`` of Eq. 25 for one input vector (normalised first)."""
         xn = [(xi - o) * sc for xi, o, sc in zip(x, self._offset, self._inv_scale, strict=True)]

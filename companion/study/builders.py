@@ -140,7 +140,7 @@ def build_arm_controller(profile: ControlProfile, variant: ControllerVariant) ->
         centres=n.centres, width=n.width, seed=n.seed,
         adaptation=AdaptationGains(n.learning_rate, n.leakage, n.max_weight_norm, n.dead_zone),
         posture_centre_rad=n.posture_centre_rad, posture_scale_rad=n.posture_scale_rad,
-        freeze_above_force_n=n.freeze_above_force_n,
+        freeze_above_force_n=n.freeze_above_force_n, freeze_average_s=n.freeze_average_s,
     )
     pn = a.paper_network
     paper = PaperNetworkConfig(tuple(pn.centre_values), pn.width, pn.learning_rate)
