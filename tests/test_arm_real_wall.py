@@ -46,8 +46,8 @@ def test_margin_analysis_sees_a_loop_past_its_limit() -> None:
 def test_arm_loop_margin_at_other_rates(rate: int) -> None:
     physics = max(1000, rate)
     for contact in (False, True):
-        m = arm_loop_margin(load_study_profile("paper-arm", [
-            "plant.parameter_error=0", f"arm.rate_hz={rate}", f"scenario.physics_rate_hz={physics}"]), contact)
+        sets = ["plant.parameter_error=0", f"arm.rate_hz={rate}", f"scenario.physics_rate_hz={physics}"]
+        m = arm_loop_margin(load_study_profile("paper-arm", sets), contact)
         assert m.spectral_radius < 1.0 and m.alternation < 0.3
 
 
