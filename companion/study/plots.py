@@ -45,16 +45,28 @@ def _save(fig: plt.Figure, axes: Sequence[plt.Axes], path: Path) -> Path:
     return path
 
 
-def _plot_curves(ax: plt.Axes, curves: list[tuple[np.ndarray, np.ndarray, str]]) -> None:
-    """Plot curves; a curve far larger than the others is clipped so the rest stay readable."""
+def _plot_curves(ax: plt.Axes, curves: list[tuple[np.ndarray, np.ndarray, str]],
+                 diverged: Sequence[bool] | None = None) -> None:
+    """Plot curves; a curve far larger than the others is clipped so the rest stay readable.
+    The scale is set by the runs that did not diverge (``diverged``, one flag per curve)."""
+    bad = list(diverged) if diverged is not None else [False] * len(curves)
     spans = [float(np.nanpercentile(np.abs(y), 99)) if np.isfinite(y).any() else 0.0 for _, y, _ in curves]
-    finite = [v for v in spans if v > 0.0]
+    finite = [v for v, b in zip(spans, bad, strict=True) if v > 0.0 and not b]
     limit = 20.0 * min(finite) if finite else 0.0
-    for (t, y, label), span in zip(curves, spans, strict=True):
-        ax.plot(t, y, lw=0.9, label=label + (" (clipped)" if limit and span > limit else ""))
-    if limit and max(spans) > limit:
-        top = 1.1 * max(v for v in spans if v <= limit)
+    for (t, y, label), span, b in zip(curves, spans, bad, strict=True):
+        clipped = bool(limit) and span > limit
+        ax.plot(t, y, lw=0.9, label=label + (" (clipped)" if clipped and not b else ""))
+    kept = [v for v, b in zip(spans, bad, strict=True) if not b and (not limit or v <= limit)]
+    if limit and kept and (max(spans) > limit or any(bad)):
+        top = 1.1 * max(kept)
         ax.set_ylim(-top, top)
+
+
+def _label(result: StudyResult) -> str:
+    m = result.metrics
+    if m.get("diverged"):
+        return f"{result.controller} (diverged at {m.get('diverged_at_s') or 0.0:.2f} s)"
+    return result.controller
 
 
 def _series(
@@ -71,12 +83,12 @@ def _series(
         for result in results:
             c = result.columns
             y = c[f"{prefix}{column}"] - (c[f"{prefix}{reference}"] if reference else 0.0)
-            curves.append((c[f"{prefix}t"], y * scale, result.controller))
+            curves.append((c[f"{prefix}t"], y * scale, _label(result)))
         if reference is None:  # absolute signals (inputs): no clipping, they share an offset
             for t, y, name in curves:
                 ax.plot(t, y, lw=0.9, label=name)
         else:
-            _plot_curves(ax, curves)
+            _plot_curves(ax, curves, [bool(r.metrics.get("diverged")) for r in results])
         ax.set_ylabel(label)
     return _save(fig, axes, path)
 
@@ -163,13 +175,14 @@ def _force_figure(results: Sequence[StudyResult], prefix: str, path: Path) -> Pa
     for result in results:
         c = result.columns
         t = c[f"{prefix}t"]
-        forces.append((t, c[f"{prefix}force"], result.controller))
+        forces.append((t, c[f"{prefix}force"], _label(result)))
         contact = c[f"{prefix}force_d"] > 0.0
         errors.append(
-            (t, np.where(contact, c[f"{prefix}force"] - c[f"{prefix}force_d"], np.nan), result.controller)
+            (t, np.where(contact, c[f"{prefix}force"] - c[f"{prefix}force_d"], np.nan), _label(result))
         )
-    _plot_curves(axes[0], forces)
-    _plot_curves(axes[1], errors)
+    diverged = [bool(r.metrics.get("diverged")) for r in results]
+    _plot_curves(axes[0], forces, diverged)
+    _plot_curves(axes[1], errors, diverged)
     c0 = results[0].columns
     axes[0].plot(c0[f"{prefix}t"], c0[f"{prefix}force_d"], "k--", lw=0.8, label="desired")
     axes[0].set_ylabel("force [N]")
