@@ -87,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sc.add_argument("--controller", help=f"controller variant ({', '.join(ControllerVariant.names())})")
     sc.add_argument("--seed", type=int, help="random seed of the plant, disturbances and sensors (>= 0)")
+    sc.add_argument("--seeds", help="run every seed of a range or list (e.g. 1-16 or 1,3,5): mean and worst")
     sc.add_argument(
         "--set",
         dest="overrides",
@@ -143,11 +144,17 @@ def run_scenario(args: argparse.Namespace) -> int:
     from companion.study import report
     from companion.study.runner import run_study
 
+    out_dir: Path = args.out or Path("runs") / profile.scenario.name
+    if args.seeds:
+        try:
+            seeds = _seed_list(args.seeds)
+        except ValueError as err:
+            return _fail([f"--seeds: {err}"])
+        return _run_seeds(profile, controllers, seeds, out_dir, args.quiet)
     try:
         results = [run_study(profile, name, progress=_progress(name, args.quiet)) for name in controllers]
     except ValueError as err:  # rates that do not divide, unreachable targets
         return _fail([str(err)])
-    out_dir: Path = args.out or Path("runs") / profile.scenario.name
     paths = report.write_results(results, out_dir, compare=bool(args.compare))
     if not args.no_plots:
         from companion.study.plots import write_figures
@@ -156,6 +163,62 @@ def run_scenario(args: argparse.Namespace) -> int:
     print(f"scenario {profile.scenario.name} (seed {profile.scenario.seed})")
     print(report.comparison_table(results))
     print(f"wrote {len(paths)} files to {out_dir}/")
+    return 0
+
+
+def _seed_list(text: str) -> list[int]:
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part:
+            lo, hi = (int(v) for v in part.split("-", 1))
+            if lo > hi:
+                raise ValueError(f"empty range {part}")
+            seeds += list(range(lo, hi + 1))
+        elif part:
+            seeds.append(int(part))
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"give seeds >= 0 as A-B or A,B,... (got {text!r})")
+    return seeds
+
+
+def _run_seeds(profile: StudyProfile, controllers: list[str], seeds: list[int], out_dir: Path,
+               quiet: bool) -> int:
+    """Every controller on every seed; metrics.json holds each run, the mean and the worst."""
+    import json
+
+    from companion.study import report
+    from companion.study.runner import StudyResult, run_study
+
+    per: dict[str, list[StudyResult]] = {c: [] for c in controllers}
+    try:
+        for seed in seeds:
+            scenario = profile.scenario.model_copy(update={"seed": seed})
+            seeded = profile.model_copy(update={"scenario": scenario})
+            for name in controllers:
+                per[name].append(run_study(seeded, name, progress=_progress(f"{name} seed {seed}", quiet)))
+    except ValueError as err:
+        return _fail([str(err)])
+    summary: dict[str, object] = {"seeds": seeds}
+    tables = {}
+    for kind in ("mean", "worst"):
+        rows = []
+        for name in controllers:
+            mean, worst = report.aggregate(per[name])
+            agg = mean if kind == "mean" else worst
+            rows.append(StudyResult(profile.scenario.name, name, {}, agg))
+        tables[kind] = rows
+        summary[kind] = {r.controller: report.json_safe(r.metrics) for r in rows}
+    summary["runs"] = {name: [report.json_safe(r.metrics) for r in runs] for name, runs in per.items()}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    contiguous = seeds == list(range(seeds[0], seeds[-1] + 1))
+    span = f"{seeds[0]}-{seeds[-1]}" if contiguous else ",".join(map(str, seeds))
+    for kind, rows in tables.items():
+        print(f"scenario {profile.scenario.name}, seeds {span}: {kind} over {len(seeds)} seeds")
+        print(report.comparison_table(rows))
+        print()
+    print(f"wrote {out_dir / 'metrics.json'}")
     return 0
 
 

@@ -53,13 +53,13 @@ def metric_value(metrics: dict[str, Any], dotted: str) -> float | None:
     return None if node is None else float(node)
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -79,7 +79,7 @@ def write_results(results: Sequence[StudyResult], out_dir: Path, compare: bool) 
     """metrics.json (one object, or one per controller with ``compare``), CSV and weights."""
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics: Any = (
-        {r.controller: _json_safe(r.metrics) for r in results} if compare else _json_safe(results[0].metrics)
+        {r.controller: json_safe(r.metrics) for r in results} if compare else json_safe(results[0].metrics)
     )
     paths = [out_dir / "metrics.json"]
     paths[0].write_text(json.dumps(metrics, indent=2) + "\n")
@@ -131,3 +131,63 @@ def comparison_table(results: Sequence[StudyResult]) -> str:
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def _leaves(node: Any, path: str = "") -> dict[str, float]:
+    if isinstance(node, dict):
+        out: dict[str, float] = {}
+        for k, v in node.items():
+            out.update(_leaves(v, f"{path}.{k}" if path else str(k)))
+        return out
+    if isinstance(node, list):
+        out = {}
+        for i, v in enumerate(node):
+            out.update(_leaves(v, f"{path}.{i}"))
+        return out
+    if isinstance(node, bool) or not isinstance(node, (int, float)):
+        return {}
+    return {path: float(node)}
+
+
+def _rebuild(template: Any, values: dict[str, float], path: str = "") -> Any:
+    if isinstance(template, dict):
+        return {k: _rebuild(v, values, f"{path}.{k}" if path else str(k)) for k, v in template.items()}
+    if isinstance(template, list):
+        return [_rebuild(v, values, f"{path}.{i}") for i, v in enumerate(template)]
+    if isinstance(template, bool) or not isinstance(template, (int, float)):
+        return template
+    return values.get(path, math.nan)
+
+
+# metrics where larger is better: their worst is the smallest
+_LARGER_IS_BETTER = ("realtime_factor",)
+
+
+def aggregate(runs: Sequence[StudyResult]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Mean and worst of every numeric metric over the runs of one controller (seeds).
+
+    Worst is the largest value (the smallest for ``realtime_factor``); a diverged run's
+    metrics count like the others (they are what it did), and ``diverged`` is the number of
+    diverged runs with ``diverged_at_s`` the earliest time."""
+    leaves = [_leaves(r.metrics) for r in runs]
+    keys = sorted({k for lv in leaves for k in lv} - {"seed"})
+    mean, worst = {}, {}
+    for k in keys:
+        vals = np.array([lv.get(k, math.nan) for lv in leaves])
+        finite = vals[np.isfinite(vals)]
+        if finite.size == 0:
+            mean[k] = worst[k] = math.nan
+            continue
+        mean[k] = float(np.mean(finite)) if finite.size == vals.size else math.nan
+        worst[k] = float(np.min(finite) if k in _LARGER_IS_BETTER else np.max(finite))
+        if finite.size < vals.size and k not in _LARGER_IS_BETTER:
+            worst[k] = math.inf  # a non-finite run is the worst
+    template = runs[0].metrics
+    out_mean, out_worst = _rebuild(template, mean), _rebuild(template, worst)
+    n_div = sum(bool(r.metrics.get("diverged")) for r in runs)
+    times = [r.metrics["diverged_at_s"] for r in runs if r.metrics.get("diverged_at_s") is not None]
+    for agg in (out_mean, out_worst):
+        agg["seed"] = [r.metrics.get("seed") for r in runs]
+        agg["diverged"] = n_div
+        agg["diverged_at_s"] = min(times) if times else None
+    return out_mean, out_worst
