@@ -24,10 +24,13 @@ def metrics(scenario: str, controller: str, overrides: tuple[str, ...] = ()) -> 
 
 
 @pytest.mark.parametrize("controller", ["ngftsmc", "rbfnn"])
-def test_paper_arm_holds_the_force_within_two_hundredths_without_chatter(controller: str) -> None:
+def test_paper_arm_holds_the_force_within_five_thousandths_without_chatter(controller: str) -> None:
     m = metrics("paper-arm", controller)
-    assert m["force_error_rms_n"] <= 0.02
-    assert m["joint_torque_chatter_nm"] <= 0.5
+    assert m["force_error_rms_n"] <= 0.005
+    assert m["joint_torque_chatter_nm"] <= 0.03
+    # issue 12: no torque that flips every step, on any joint, in the hold or the run
+    assert max(m["torque_step_rms_nm"]["hold"]) <= 0.03
+    assert max(m["torque_step_rms_nm"]["run"]) <= 0.03
 
 
 @pytest.mark.parametrize("controller", ["ngftsmc", "rbfnn"])
