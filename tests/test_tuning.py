@@ -135,7 +135,7 @@ parameters:
         ),
         (
             "conditions:\n  - {name: neg, plant.wall_stiffness_n_m: -5.0}\n",
-            "condition neg: plant.wall_stiffness_n_m: Input should be greater than 0",
+            "condition neg: plant.wall_stiffness_n_m: Input should be greater than or equal to 100",
         ),
         ("seeds: 5-2\n", "seeds: empty range 5-2"),
         ("conditions:\n  - {scenario.seed: 3}\n", "the seed is set by seeds:"),

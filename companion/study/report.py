@@ -15,6 +15,7 @@ from companion.study.runner import StudyResult
 
 # metric, label, unit scale for the table (value shown = metric * scale)
 TABLE_ROWS: list[tuple[str, str, float]] = [
+    ("diverged_at_s", "DIVERGED at [s]", 1.0),
     ("force_error_rms_n", "force error RMS (hold) [N]", 1.0),
     ("force_error_peak_n", "force error peak (hold) [N]", 1.0),
     ("position_error_rms_m.x", "platform x error RMS [mm]", 1e3),
@@ -29,6 +30,15 @@ TABLE_ROWS: list[tuple[str, str, float]] = [
     ("ee_error_rms_m.x", "end-effector x error RMS [mm]", 1e3),
     ("ee_error_rms_m.z", "end-effector z error RMS [mm]", 1e3),
     ("joint_torque_chatter_nm", "joint torque chatter [N m]", 1.0),
+    ("torque_step_rms_nm.hold.0", "joint 1 torque step RMS (hold) [N m]", 1.0),
+    ("torque_step_rms_nm.hold.1", "joint 2 torque step RMS (hold) [N m]", 1.0),
+    ("torque_step_rms_nm.hold.2", "joint 3 torque step RMS (hold) [N m]", 1.0),
+    ("torque_step_rms_nm.run.0", "joint 1 torque step RMS (run) [N m]", 1.0),
+    ("torque_step_rms_nm.run.1", "joint 2 torque step RMS (run) [N m]", 1.0),
+    ("torque_step_rms_nm.run.2", "joint 3 torque step RMS (run) [N m]", 1.0),
+    ("force_peak_n", "force peak (run) [N]", 1.0),
+    ("release.overshoot_n", "release overshoot [N]", 1.0),
+    ("release.time_to_zero_s", "release time to zero [s]", 1.0),
     ("realtime_factor", "real-time factor [x]", 1.0),
 ]
 
@@ -43,13 +53,13 @@ def metric_value(metrics: dict[str, Any], dotted: str) -> float | None:
     return None if node is None else float(node)
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -69,7 +79,7 @@ def write_results(results: Sequence[StudyResult], out_dir: Path, compare: bool) 
     """metrics.json (one object, or one per controller with ``compare``), CSV and weights."""
     out_dir.mkdir(parents=True, exist_ok=True)
     metrics: Any = (
-        {r.controller: _json_safe(r.metrics) for r in results} if compare else _json_safe(results[0].metrics)
+        {r.controller: json_safe(r.metrics) for r in results} if compare else json_safe(results[0].metrics)
     )
     paths = [out_dir / "metrics.json"]
     paths[0].write_text(json.dumps(metrics, indent=2) + "\n")
@@ -92,9 +102,13 @@ def write_results(results: Sequence[StudyResult], out_dir: Path, compare: bool) 
 def comparison_table(results: Sequence[StudyResult]) -> str:
     """Paper-style table: one column per controller, and each one's ratio to the first."""
     base = results[0]
+
+    def name(r: StudyResult) -> str:
+        return f"{r.controller} (DIVERGED)" if r.metrics.get("diverged") else r.controller
+
     head = [
         "metric",
-        *[r.controller for r in results],
+        *[name(r) for r in results],
         *[f"{r.controller}/{base.controller}" for r in results[1:]],
     ]
     rows: list[list[str]] = []
@@ -104,8 +118,10 @@ def comparison_table(results: Sequence[StudyResult]) -> str:
             continue
         cells = [label] + [("-" if v is None else f"{v * scale:.4g}") for v in values]
         b = values[0]
-        for v in values[1:]:
-            ok = v is not None and b is not None and b != 0.0 and math.isfinite(b) and math.isfinite(v)
+        base_ok = not base.metrics.get("diverged")
+        for r, v in zip(results[1:], values[1:], strict=True):
+            ok = (v is not None and b is not None and b != 0.0 and math.isfinite(b) and math.isfinite(v)
+                  and base_ok and not r.metrics.get("diverged"))  # no ratio to a diverged run
             cells.append(f"{v / b:.2f}" if ok and v is not None and b is not None else "-")
         rows.append(cells)
     widths = [max(len(row[i]) for row in [head, *rows]) for i in range(len(head))]
@@ -115,3 +131,63 @@ def comparison_table(results: Sequence[StudyResult]) -> str:
     ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
+
+
+def _leaves(node: Any, path: str = "") -> dict[str, float]:
+    if isinstance(node, dict):
+        out: dict[str, float] = {}
+        for k, v in node.items():
+            out.update(_leaves(v, f"{path}.{k}" if path else str(k)))
+        return out
+    if isinstance(node, list):
+        out = {}
+        for i, v in enumerate(node):
+            out.update(_leaves(v, f"{path}.{i}"))
+        return out
+    if isinstance(node, bool) or not isinstance(node, (int, float)):
+        return {}
+    return {path: float(node)}
+
+
+def _rebuild(template: Any, values: dict[str, float], path: str = "") -> Any:
+    if isinstance(template, dict):
+        return {k: _rebuild(v, values, f"{path}.{k}" if path else str(k)) for k, v in template.items()}
+    if isinstance(template, list):
+        return [_rebuild(v, values, f"{path}.{i}") for i, v in enumerate(template)]
+    if isinstance(template, bool) or not isinstance(template, (int, float)):
+        return template
+    return values.get(path, math.nan)
+
+
+# metrics where larger is better: their worst is the smallest
+_LARGER_IS_BETTER = ("realtime_factor",)
+
+
+def aggregate(runs: Sequence[StudyResult]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Mean and worst of every numeric metric over the runs of one controller (seeds).
+
+    Worst is the largest value (the smallest for ``realtime_factor``); a diverged run's
+    metrics count like the others (they are what it did), and ``diverged`` is the number of
+    diverged runs with ``diverged_at_s`` the earliest time."""
+    leaves = [_leaves(r.metrics) for r in runs]
+    keys = sorted({k for lv in leaves for k in lv} - {"seed"})
+    mean, worst = {}, {}
+    for k in keys:
+        vals = np.array([lv.get(k, math.nan) for lv in leaves])
+        finite = vals[np.isfinite(vals)]
+        if finite.size == 0:
+            mean[k] = worst[k] = math.nan
+            continue
+        mean[k] = float(np.mean(finite)) if finite.size == vals.size else math.nan
+        worst[k] = float(np.min(finite) if k in _LARGER_IS_BETTER else np.max(finite))
+        if finite.size < vals.size and k not in _LARGER_IS_BETTER:
+            worst[k] = math.inf  # a non-finite run is the worst
+    template = runs[0].metrics
+    out_mean, out_worst = _rebuild(template, mean), _rebuild(template, worst)
+    n_div = sum(bool(r.metrics.get("diverged")) for r in runs)
+    times = [r.metrics["diverged_at_s"] for r in runs if r.metrics.get("diverged_at_s") is not None]
+    for agg in (out_mean, out_worst):
+        agg["seed"] = [r.metrics.get("seed") for r in runs]
+        agg["diverged"] = n_div
+        agg["diverged_at_s"] = min(times) if times else None
+    return out_mean, out_worst
