@@ -128,8 +128,8 @@ class PosePredictor:
         return min(max(age_s, 0.0), self.config.max_sample_age_s)
 
     def predict_attitude(
-        self, dt: float, attitude_rad: Triple, euler_rate_rad_s: Triple, thrust_n: float,
-        torque_nm: Triple, contact_force_n: float = 0.0, attitude_age_s: float = 0.0,
+        self, dt: float, attitude_rad: Triple, euler_rate_rad_s: Triple, thrust_n: float | None,
+        torque_nm: Triple | None, contact_force_n: float = 0.0, attitude_age_s: float = 0.0,
     ) -> tuple[Triple, Triple]:
         """First half of a tick: store the modelled accelerations of the tick that just ended
         (thrust [N], body torques [N m] without the arm's cancelled reaction, contact force
@@ -137,7 +137,11 @@ class PosePredictor:
         [rad/s], the delayed measurement (``attitude_age_s`` [s] since it arrived) integrated
         forward. Then call :meth:`update_position` with the CoM offset computed from this
         attitude (a tick-old pitch rate in the offset rate feeds the arm's jiggle back into
-        the x loop: a 2 Hz body-arm oscillation)."""
+        the x loop: a 2 Hz body-arm oscillation).
+
+        ``thrust_n`` / ``torque_nm`` None: the autopilot flies on its own (takeoff, landing,
+        its hold) and its command is unknown; the tick is modelled as unaccelerated (thrust
+        balancing gravity, no angular acceleration) rather than with a stale command."""
         c = self.config
         self._dt = dt
         n_att = self._ticks(c.attitude_delay_s + self._age(attitude_age_s), dt)
@@ -145,10 +149,13 @@ class PosePredictor:
         # the attitude used for the thrust direction is the last estimate (the best guess
         # of the attitude during the tick that just ended)
         att_then = self.last.attitude_rad if self.last is not None else attitude_rad
-        alpha = (torque_nm[0] / c.inertia_kg_m2[0], torque_nm[1] / c.inertia_kg_m2[1],
-                 torque_nm[2] / c.inertia_kg_m2[2])
+        if torque_nm is None:
+            alpha = (0.0, 0.0, 0.0)
+        else:
+            alpha = (torque_nm[0] / c.inertia_kg_m2[0], torque_nm[1] / c.inertia_kg_m2[1],
+                     torque_nm[2] / c.inertia_kg_m2[2])
         ez = _thrust_direction(att_then)
-        k = thrust_n / c.mass_kg
+        k = thrust_n / c.mass_kg if thrust_n is not None else c.gravity_m_s2 / max(ez[2], 0.5)
         a_lin = (k * ez[0] - contact_force_n / c.mass_kg, k * ez[1], k * ez[2] - c.gravity_m_s2)
         samples = self._samples
         samples.append((dt, alpha, a_lin))
