@@ -59,6 +59,30 @@ def test_the_log_holds_every_loop_and_the_phase_events(paper_flight: tuple[dict,
     assert float(force.max()) > 4.5 and abs(float(force[-1])) < 0.05  # pressed, then released
 
 
+def test_no_joint_nears_its_torque_limit_in_any_phase(paper_flight: tuple[dict, Path]) -> None:
+    """Landing and takeoff, where the autopilot flies on its own, included: there the arm's
+    reaction is not cancelled and a law tuned for a held base limit-cycled at +-18 N m."""
+    import numpy as np
+
+    _, out = paper_flight
+    log = read_log(out / "flight.mcap")
+    arm, events = log["/arm"], log["/events"]
+    limits = load_app_profile(None).vehicle.arm.torque_limit_nm
+    t = np.asarray(arm["t_s"])
+    starts = [(float(ts), str(text)) for ts, kind, text in zip(events["t_s"], events["kind"], events["text"],
+                                                              strict=True)
+              if kind == "phase" and str(text).endswith("started")]
+    assert len(starts) == 10
+    bounds = [*(ts for ts, _ in starts[1:]), float(t[-1]) + 1.0]
+    for (t0, name), t1 in zip(starts, bounds, strict=True):
+        window = (t >= t0) & (t < t1)
+        for j, limit in enumerate(limits):
+            tau = np.asarray(arm[f"tau{j + 1}"])[window]
+            assert np.abs(tau).max() < 0.5 * limit, (name, j + 1, float(np.abs(tau).max()))
+            if "land" in name:  # the stowed arm, still: no step-to-step buzz
+                assert float(np.sqrt(np.mean(np.diff(tau) ** 2))) < 0.1, (name, j + 1)
+
+
 @pytest.mark.parametrize(
     ("argv", "fragment"),
     [

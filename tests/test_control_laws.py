@@ -284,3 +284,18 @@ def test_the_one_call_channel_terms_equal_the_separate_laws() -> None:
         assert v_r == pytest.approx(v - (s - ed))
         assert a_r == pytest.approx(a - surface_rate_term(e, ed, sg))
         assert k == pytest.approx(reaching(s, rg))
+
+
+@pytest.mark.parametrize("q", [(0.0, 0.0, 0.0), (0.4, -1.1, 0.7), (-1.2, 2.0, -0.3)])
+def test_free_base_inertia_is_the_arm_inertia_less_what_the_body_takes(q: tuple[float, float, float]) -> None:
+    """B_red = B - b b^T / (I_b + B_00): its inverse is B^-1 + e1 e1^T / I_b (joint 1's
+    torque also turns the body back), and its joint-1 entry is the series inertia."""
+    model = ArmModel(ArmModelParams(tool_mass_kg=0.1))
+    body = 0.032
+    big = model.mass_matrix(q)
+    assert model.mass_matrix_column0(q) == pytest.approx(tuple(big[:, 0]), rel=1e-12)
+    reduced = big + np.column_stack([model.free_base_inertial_correction(q, e, body) for e in np.eye(3)])
+    e1 = np.zeros((3, 3))
+    e1[0, 0] = 1.0 / body
+    assert reduced @ (np.linalg.inv(big) + e1) == pytest.approx(np.eye(3), abs=1e-9)
+    assert reduced[0, 0] == pytest.approx(big[0, 0] * body / (big[0, 0] + body), rel=1e-12)

@@ -152,6 +152,10 @@ class ArmMeasurement:
     qd: Triple
     contact_force_n: float = 0.0
     gravity_xz: tuple[float, float] | None = None  # gravity in the arm plane [m/s^2]
+    # None: the base is held against joint 1's reaction (the platform law cancels it). A
+    # pitch inertia [kg m^2]: the body turns freely at the arm's rate (the autopilot flies
+    # on its own), and the law's inertia is the reduced one (ArmModel.free_base_inertial_correction)
+    free_base_inertia_kg_m2: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -270,6 +274,9 @@ class ArmController:
             t0 = model_tau[0] + force_term[0]
             t1 = model_tau[1] + force_term[1]
             t2 = model_tau[2] + force_term[2]
+            if meas.free_base_inertia_kg_m2 is not None:
+                d0, d1, d2 = self.model.free_base_inertial_correction(q, qdd_r, meas.free_base_inertia_kg_m2)
+                t0, t1, t2 = t0 + d0, t1 + d1, t2 + d2
             net = self._nets.residual
             if net is not None:
                 # in contact the impedance loop owns the force: learning there would fight it

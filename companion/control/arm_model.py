@@ -158,6 +158,30 @@ class ArmModel:
                 (k01 * r0 + k11 * r1 + k12 * r2) * inv_det,
                 (k02 * r0 + k12 * r1 + k22 * r2) * inv_det)
 
+    def mass_matrix_column0(self, q: Sequence[float]) -> tuple[float, float, float]:
+        """First column of ``B(q)`` [kg m^2]: how joint 1's axis couples to every joint."""
+        mu, inertia = self.mu, self.inertia
+        a11, a22 = mu[1][1] + inertia[1], mu[2][2] + inertia[2]
+        a01 = mu[0][1] * math.cos(q[1])
+        a12 = mu[1][2] * math.cos(q[2])
+        a02 = mu[0][2] * math.cos(q[1] + q[2])
+        b11 = a11 + 2.0 * a12 + a22
+        b00 = mu[0][0] + inertia[0] + b11 + 2.0 * (a01 + a02)
+        return b00, a01 + a02 + b11, a02 + a12 + a22
+
+    def free_base_inertial_correction(
+        self, q: Sequence[float], qdd: Sequence[float], base_inertia_kg_m2: float
+    ) -> tuple[float, float, float]:
+        """``(B_red - B) qdd`` [N m] for an arm whose base turns freely about joint 1's axis.
+
+        A body of pitch inertia ``I_b`` that nothing holds at the control rate takes joint 1's
+        reaction; eliminating its angle (no torque on it) leaves the arm the reduced inertia
+        ``B_red = B - b b^T / (I_b + B_00)``, ``b`` the first column of ``B`` (a rotation-only
+        model: the base's translation is left out)."""
+        b0, b1, b2 = self.mass_matrix_column0(q)
+        k = (b0 * qdd[0] + b1 * qdd[1] + b2 * qdd[2]) / (base_inertia_kg_m2 + b0)
+        return -b0 * k, -b1 * k, -b2 * k
+
     def mass_matrix(self, q: Sequence[float]) -> np.ndarray:
         """``B(q)`` [kg m^2] as a numpy array (tests, analysis)."""
         th = absolute_angles(q)

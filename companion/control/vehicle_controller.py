@@ -150,20 +150,27 @@ class VehicleController:
         self.joint_command_delay_ticks = joint_command_delay_ticks
         self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
 
-    def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float,
-                 platform_torque_nm: Triple, contact_force_n: float = 0.0,
+    def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float | None,
+                 platform_torque_nm: Triple | None, contact_force_n: float = 0.0,
                  attitude_age_s: float = 0.0, position_age_s: float = 0.0) -> Pose:
         """Pose for both controllers from the measured (delayed) ``pose``: call once per arm
         period ``dt`` [s] with the encoders (q [rad], qd [rad/s]), the thrust [N] and the
         platform law's torques [N m] (without the arm-reaction feed-forward) applied
         during the period that just ended, the measured contact force [N], and how long ago
         the pose's attitude and position samples arrived [s] (0: this tick; a stream slower
-        than the arm loop holds them). Without a predictor it returns ``pose`` unchanged."""
+        than the arm loop holds them). Without a predictor it returns ``pose`` unchanged.
+
+        ``thrust_n`` None: the platform is not under this controller's command (the
+        autopilot takes off, lands or holds on its own); the prediction then assumes an
+        unaccelerated body instead of the last command, which may be seconds old."""
         if self.predictor is None:
             self.pose_estimate = pose
             return pose
         # the arm's share of the CoM offset from this tick's predicted attitude
-        if self.platform.mode is OutputMode.ATTITUDE:
+        body_torque: Triple | None
+        if thrust_n is None or platform_torque_nm is None:
+            body_torque = None
+        elif self.platform.mode is OutputMode.ATTITUDE:
             body_torque = self._autopilot_torque(pose)
         else:
             body_torque = self._nominal_torque(platform_torque_nm)
@@ -219,14 +226,16 @@ class VehicleController:
         )
         return add_torque_feedforward(platform_torque_nm, (0.0, -reaction, 0.0), self.max_torque_nm)
 
-    def predict_joints(self, dt: float, pose: Pose, q: Triple, qd: Triple, force_n: float
-                       ) -> tuple[Triple, Triple]:
+    def predict_joints(self, dt: float, pose: Pose, q: Triple, qd: Triple, force_n: float,
+                       free_base: bool = False) -> tuple[Triple, Triple]:
         """Joint angles [rad] and rates [rad/s] one arm period ``dt`` [s] ahead, when the
         servos apply a command one period late (``joint_command_delay_ticks``): the
         measured state integrated under the torque acting until the new command does,
         ``B(q) qdd = tau - H(q, qd) qd - V(q) - J_x^T F`` (the arm model of Eq. 31 in the
         level frame, the wall's force ``F`` [N] along -x at the tool). Without the delay:
-        unchanged."""
+        unchanged. ``free_base``: the body turns freely under joint 1's reaction (see
+        :meth:`arm_joint_step`), which adds ``rhs_1 / I_pitch`` to joint 1's acceleration
+        (``B_red^-1 = B^-1 + e_1 e_1^T / I_pitch``)."""
         if not self.joint_command_delay_ticks:
             return q, qd
         ql, qdl = self.level_joints(pose, q, qd)
@@ -236,6 +245,8 @@ class VehicleController:
         tau = self.last_arm_torque  # sent last period: it acts during the coming one
         rhs = [tau[i] - bias[i] - jx[i] * force_n for i in range(3)]
         qdd = model.solve_mass_matrix3(ql, rhs)
+        if free_base:
+            qdd = (qdd[0] + rhs[0] / self.platform.model.inertia_kg_m2[1], qdd[1], qdd[2])
         # integrated in the level frame (the links' motion there does not see the body's
         # rotation, only the motors' torques), returned relative to this pose's pitch
         h = 0.5 * dt * dt
@@ -268,12 +279,19 @@ class VehicleController:
         ref_q: Triple,
         ref_qd: Triple,
         ref_qdd: Triple,
+        free_base: bool = False,
     ) -> ArmCommand:
-        """Joint-space move or hold of the level-frame joints (free space, Eqs. 42-49 with J = I)."""
+        """Joint-space move or hold of the level-frame joints (free space, Eqs. 42-49 with J = I).
+
+        ``free_base``: nothing cancels joint 1's reaction on the body at the arm's rate (the
+        autopilot flies on its own): the law uses the arm's inertia reduced by the body's
+        pitch inertia; with the full one the sampled loop's gain on joint 1 is ~5x the design
+        (body 0.032 kg m^2 against ~0.13 of the stretched arm) and the torques limit-cycle."""
         self.in_contact = False
         ql, qdl = self.level_joints(pose, q, qd)
         ref = ArmReference(ArmSpace.JOINT, ref_q, ref_qd, ref_qdd)
-        cmd = self.arm.step(dt, ref, ArmMeasurement(ql, qdl, force_n))
+        base = self.platform.model.inertia_kg_m2[1] if free_base else None
+        cmd = self.arm.step(dt, ref, ArmMeasurement(ql, qdl, force_n, free_base_inertia_kg_m2=base))
         self._after_arm(cmd, force_n, ql, self.arm.kinematics.forward(ref_q))
         return cmd
 

@@ -196,7 +196,13 @@ class ArmLoop:
         sp = self.runner.setpoints
         # one pose per arm period, latency-compensated when `estimation.enabled`
         last = self.exchange.platform_cmd
-        thrust, torque = (last.thrust_n, last.torque_nm) if last is not None else (0.0, (0.0, 0.0, 0.0))
+        # the autopilot flies on its own (takeoff, landing, its hold): its command is unknown,
+        # and the platform loop's last one may be seconds old (it made the landing's torques
+        # chatter at their limits)
+        thrust: float | None = None
+        torque: Triple | None = None
+        if last is not None and sp.platform_active:
+            thrust, torque = last.thrust_n, last.torque_nm
         pushing = force if sp.arm_mode is ArmMode.CONTACT else 0.0
         period = self.period_s
         # the time since the last tick [s]: longer than a period after missed ticks
@@ -206,8 +212,14 @@ class ArmLoop:
         position_age = self._position_age.update(vs.position_seq if vs.position_seq >= 0 else vs.seq, dt)
         pose = vc.estimate(dt, measured, q_live, qd_live, thrust, torque, pushing, attitude_age, position_age)
         self.exchange.pose = pose
-        q, qd = vc.predict_joints(period, pose, q, qd, force)  # across the servos' command delay
-        q_level, _ = vc.level_joints(pose, q, qd)
+        # Without our platform command the arm's reaction on the body is not cancelled:
+        # holding link 1 level against the body's pitch then closes a loop through the
+        # autopilot's attitude control (a ~25 Hz body-arm oscillation, joint torques at
+        # their limits through the landing). The arm holds its posture on the body instead.
+        free_base = not sp.platform_active
+        arm_pose = _on_the_body(pose) if free_base else pose
+        q, qd = vc.predict_joints(period, arm_pose, q, qd, force, free_base)  # across the servos' delay
+        q_level, _ = vc.level_joints(arm_pose, q, qd)
         obs = self.runner.obs
         obs.position_m = pose.position_m
         obs.q_level = q_level
@@ -222,7 +234,7 @@ class ArmLoop:
         joint_torque: Triple = (math.nan, math.nan, math.nan)
         error = ""
         try:
-            joint_torque = self._arm_law(t, dt, pose, q, qd, q_level, force)
+            joint_torque = self._arm_law(t, dt, arm_pose, q, qd, q_level, force, free_base)
         except (ArithmeticError, ValueError) as err:  # a non-finite torque, a singular Jacobian
             error = f"{type(err).__name__}: {err}"
         if self.controller_nan is not None and self.controller_nan():
@@ -254,7 +266,7 @@ class ArmLoop:
         )
 
     def _arm_law(self, t: float, dt: float, pose: Pose, q: Triple, qd: Triple, q_level: Triple,
-                 force: float) -> Triple:
+                 force: float, free_base: bool) -> Triple:
         """Joint torques [N m] of the arm law for the current setpoints (joint move or contact)."""
         vc = self.control
         sp = self.runner.setpoints
@@ -262,7 +274,8 @@ class ArmLoop:
         if sp.arm_mode is ArmMode.JOINT and sp.arm_path is not None:
             p, v, a = sp.arm_path.sample(t)
             cmd = vc.arm_joint_step(
-                dt, pose, q, qd, force, (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2])
+                dt, pose, q, qd, force, (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2]),
+                free_base,
             )
             obs.tool_level = vc.last_tool  # forward kinematics of q_level, done by the step
             return cmd.torque_nm
@@ -371,3 +384,11 @@ class ArmLoop:
         sp.arm_mode = ArmMode.JOINT
         sp.contact.end()
         self.event("reaction", f"quick retract over {duration:g} s")
+
+
+def _on_the_body(pose: Pose) -> Pose:
+    """``pose`` with zero pitch and pitch rate: the arm's level frame is then the body's."""
+    roll, _, yaw = pose.attitude_rad
+    roll_rate, _, yaw_rate = pose.euler_rate_rad_s
+    return Pose(pose.position_m, pose.velocity_m_s, (roll, 0.0, yaw), (roll_rate, 0.0, yaw_rate),
+                pose.translation_velocity_m_s)
