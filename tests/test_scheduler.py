@@ -34,10 +34,12 @@ def test_deadlines_are_multiples_of_the_period_from_one_start() -> None:
     # every deadline is start + k * period: differences are whole periods, never drifting
     for d in steps:
         assert d == pytest.approx(round(d / 0.005) * 0.005, abs=1e-9)
-    total = scheduler.loops[0].stats
-    assert total.ticks + total.overruns == pytest.approx(
-        round((deadlines[-1] - deadlines[0]) / 0.005) + 1, abs=0
-    )
+    # every period from the loop's start to its last deadline is counted once, run or missed
+    # (the first tick too may come late by whole periods on a loaded machine)
+    loop = scheduler.loops[0]
+    total = loop.stats
+    assert total.ticks == len(deadlines)
+    assert total.ticks + total.overruns == round((deadlines[-1] - loop._start_s) / 0.005) + 1
 
 
 def test_two_loops_run_together_at_their_own_rates() -> None:
