@@ -7,7 +7,9 @@ does not give the disturbance model (paper-notes erratum 10). Two pieces are pro
   model by a uniform random fraction (the +-5 % reading);
 * :class:`BandLimitedDisturbance`: a smooth band-limited random signal (a sum of
   sinusoids), usable as force/torque disturbance. Being a deterministic function of time,
-  every RK4 sub-step and any step size sees the same signal.
+  every RK4 sub-step and any step size sees the same signal;
+* :class:`Wind`: mean wind plus Dryden-like turbulence, acting on the vehicle as
+  quadratic aerodynamic drag on the air-relative velocity.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-__all__ = ["BandLimitedDisturbance", "perturb_params"]
+__all__ = ["BandLimitedDisturbance", "Wind", "perturb_params"]
 
 ParamsT = TypeVar("ParamsT")
 
@@ -110,3 +112,55 @@ class BandLimitedDisturbance:
         return np.asarray(
             np.sum(self.weights * np.sin(self._omega * t_s + self.phases_rad), axis=1)
         )
+
+
+class Wind:
+    """Mean wind + turbulence, and the drag force it puts on the vehicle (world frame).
+
+    Air velocity ``w(t) = mean + g(t)`` [m/s]; ``g`` per axis is a sum of ``components``
+    sinusoids whose amplitudes follow the Dryden longitudinal spectrum
+    ``Phi(w) ~ sigma^2 (2 L / (pi V)) / (1 + (L w / V)^2)`` (MIL-HDBK-1797 form, first
+    order in frequency) with ``L / V = correlation_time_s``, log-spaced from
+    ``1 / (100 T)`` to 5 Hz, scaled so its RMS is ``turbulence_m_s`` horizontally and
+    ``vertical_ratio`` of it vertically (near the ground the vertical gusts are about half
+    the horizontal, sigma_w ~ 0.5 sigma_u at a few metres). Deterministic in time (seeded),
+    so every step size sees the same gusts.
+
+    Force (Eq. W1): ``F = k |w - v| (w - v)`` [N] with ``k = drag_coefficient_n_s2_m2``
+    (0.5 rho Cd A; the default 0.06 N s^2/m^2 is Cd A ~ 0.1 m^2 at sea level: 3 m/s of wind
+    pushes 0.54 N, the vehicle leans ~1.4 deg into it).
+    """
+
+    def __init__(self, mean_m_s: Sequence[float] = (0.0, 0.0, 0.0), turbulence_m_s: float = 0.0, *,
+                 correlation_time_s: float = 2.0, vertical_ratio: float = 0.5,
+                 drag_coefficient_n_s2_m2: float = 0.06, seed: int = 0, components: int = 40) -> None:
+        if turbulence_m_s < 0.0 or correlation_time_s <= 0.0 or drag_coefficient_n_s2_m2 < 0.0:
+            raise ValueError("turbulence_m_s >= 0, correlation_time_s > 0 and drag >= 0 required")
+        self.mean_m_s = np.asarray(mean_m_s, dtype=float).reshape(3)
+        self.turbulence_m_s = float(turbulence_m_s)
+        self.k = float(drag_coefficient_n_s2_m2)
+        rng = np.random.default_rng(seed)
+        f = np.geomspace(1.0 / (100.0 * correlation_time_s), 5.0, components)
+        df = np.gradient(f)
+        omega = 2.0 * math.pi * f
+        psd = 1.0 / (1.0 + (correlation_time_s * omega) ** 2)
+        amp = np.sqrt(psd * df)
+        amp = amp / math.sqrt(0.5 * float(np.sum(amp**2)))  # unit RMS
+        sigma = np.array([1.0, 1.0, vertical_ratio]) * self.turbulence_m_s
+        self._omega = omega
+        self._amp = sigma[:, None] * amp[None, :]
+        self._phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, components))
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(self.mean_m_s != 0.0)) or self.turbulence_m_s > 0.0
+
+    def air_velocity(self, t_s: float) -> np.ndarray:
+        """Wind velocity [m/s] (world) at time ``t_s`` [s]."""
+        gust = np.sum(self._amp * np.sin(self._omega * t_s + self._phase), axis=1)
+        return np.asarray(self.mean_m_s + gust)
+
+    def force(self, t_s: float, velocity_m_s: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Drag force [N] (world) on a vehicle moving at ``velocity_m_s`` (Eq. W1)."""
+        rel = self.air_velocity(t_s) - np.asarray(velocity_m_s, dtype=float)
+        return np.asarray(self.k * float(np.linalg.norm(rel)) * rel)

@@ -32,12 +32,20 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from companion.drivers.base import FlightMode
+
+from .autopilot_models import (
+    ArduCopterAttitude,
+    ArduCopterParams,
+    AttitudeLoop,
+    Px4Params,
+    build_attitude_loop,
+)
 
 __all__ = [
     "CommandResult",
@@ -46,6 +54,7 @@ __all__ = [
     "FlightControllerParams",
     "PlatformPlantPort",
     "attitude_gains",
+    "params_for_model",
     "rotation_from_euler",
 ]
 
@@ -85,7 +94,9 @@ class PlatformPlantPort(Protocol):
 
 
 class FcMode(enum.Enum):
-    """Internal modes; TAKEOFF is PX4's AUTO.TAKEOFF."""
+    """Internal modes; TAKEOFF is PX4's AUTO.TAKEOFF; BRAKE and LOITER are ArduCopter's
+    (BRAKE stops and holds position without the sticks; LOITER holds x/y but takes its
+    climb rate from the throttle stick, which without RC sits at the bottom: it descends)."""
 
     MANUAL = "manual"
     HOLD = "hold"
@@ -93,11 +104,17 @@ class FcMode(enum.Enum):
     LAND = "land"
     RETURN = "return"
     TAKEOFF = "takeoff"
+    BRAKE = "brake"
+    LOITER = "loiter"
 
     @property
     def flight_mode(self) -> FlightMode:
-        """The app-level FlightMode (TAKEOFF has none: UNKNOWN)."""
-        return FlightMode.UNKNOWN if self is FcMode.TAKEOFF else FlightMode(self.value)
+        """The app-level FlightMode (TAKEOFF has none: UNKNOWN; BRAKE, LOITER: HOLD)."""
+        if self is FcMode.TAKEOFF:
+            return FlightMode.UNKNOWN
+        if self in (FcMode.BRAKE, FcMode.LOITER):
+            return FlightMode.HOLD
+        return FlightMode(self.value)
 
 
 class CommandResult(enum.IntEnum):
@@ -128,6 +145,11 @@ class FlightControllerParams:
     arm_max_tilt_rad: arming check [rad]. landed_altitude_m: below this height above the
       ground (world z = ground_z_m) the vehicle counts as landed when slow [m].
       auto_disarm_s: [COM_DISARM_LAND] [s].
+    model: the attitude loop and mode semantics: 'ideal' (the geometric PD above, PX4-like
+      modes), 'ardupilot' or 'px4' (``sim/autopilot_models.py``; :func:`params_for_model`
+      sets the mode fields to that autopilot's defaults). ardupilot / px4: their parameters.
+    return_alt_m: RETURN flies home at max(current, home + this) [m] (ideal model).
+    ekf_origin_delay_s: no position estimate for this long after start [s] (arming refused).
     """
 
     mass_kg: float = 2.32
@@ -149,6 +171,49 @@ class FlightControllerParams:
     landed_altitude_m: float = 0.05
     ground_z_m: float = 0.0
     auto_disarm_s: float = 2.0
+    model: str = "ideal"
+    ardupilot: ArduCopterParams = field(default_factory=ArduCopterParams)
+    px4: Px4Params = field(default_factory=Px4Params)
+    return_alt_m: float = 1.0
+    ekf_origin_delay_s: float = 0.0
+
+
+_PX4_OBL_ACTION = {0: FlightMode.RETURN, 1: FlightMode.RETURN, 2: FlightMode.RETURN,
+                   3: FlightMode.RETURN, 4: FlightMode.LAND, 5: FlightMode.HOLD}
+
+
+def params_for_model(model: str, **fields: object) -> FlightControllerParams:
+    """Flight-controller parameters with the mode settings of ``model``'s stock autopilot
+    (explicit ``fields`` override them): ardupilot: GUIDED's attitude timeout GUID_TIMEOUT
+    (level, hold altitude, mode unchanged), GUIDED entered without a stream, take-off at
+    WPNAV_SPEED_UP 2.5 m/s, LAND at LAND_SPEED, disarm on landing after the land detector
+    (1 s), ANGLE_MAX as the tilt limit; px4: COM_OF_LOSS_T then COM_OBL_RC_ACT's mode (no
+    RC: Return), MPC_TKO_SPEED, MPC_LAND_SPEED, COM_DISARM_LAND."""
+    base: dict[str, object] = {"model": model}
+    ap = fields.get("ardupilot")
+    px = fields.get("px4")
+    ardu = ap if isinstance(ap, ArduCopterParams) else ArduCopterParams()
+    px4 = px if isinstance(px, Px4Params) else Px4Params()
+    if model == "ardupilot":
+        base.update(offboard_loss_timeout_s=ardu.guid_timeout_s, offboard_loss_action=None,
+                    offboard_requires_stream=False, takeoff_speed_m_s=2.5,
+                    land_speed_m_s=ardu.land_speed_m_s, auto_disarm_s=ardu.land_detect_s,
+                    max_tilt_rad=ardu.angle_max_rad, ekf_origin_delay_s=ardu.ekf_origin_delay_s)
+    elif model == "px4":
+        base.update(offboard_loss_timeout_s=px4.of_loss_t_s,
+                    offboard_loss_action=_PX4_OBL_ACTION.get(px4.obl_rc_act, FlightMode.RETURN),
+                    offboard_requires_stream=True, takeoff_speed_m_s=px4.takeoff_speed_m_s,
+                    land_speed_m_s=px4.land_speed_m_s, auto_disarm_s=px4.disarm_land_s)
+    elif model != "ideal":
+        raise ValueError(f"autopilot model must be 'ideal', 'ardupilot' or 'px4', got {model!r}")
+    base.update(fields)
+    return FlightControllerParams(**base)  # type: ignore[arg-type]
+
+
+def euler_from_rotation(r: np.ndarray) -> tuple[float, float, float]:
+    """Z-Y-X Euler angles [rad] of a body-to-world rotation."""
+    pitch = -math.asin(max(-1.0, min(1.0, float(r[2, 0]))))
+    return math.atan2(float(r[2, 1]), float(r[2, 2])), pitch, math.atan2(float(r[1, 0]), float(r[0, 0]))
 
 
 def attitude_gains(params: FlightControllerParams) -> tuple[np.ndarray, np.ndarray]:
@@ -217,6 +282,12 @@ class FlightController:
         self._landed_since: float | None = None
         self.last_thrust_n = 0.0
         self.last_torque_nm = (0.0, 0.0, 0.0)
+        p = self.params
+        self._loop: AttitudeLoop | None = build_attitude_loop(p.model, p.ardupilot, p.px4, p.max_torque_nm)
+        self._dt = 0.0
+        self._boot_t = float(plant.t_s)
+        self._stream_start: float | None = None
+        self._loiter_vz = 0.0
 
     # ---- inputs -------------------------------------------------------------------------
 
@@ -239,12 +310,14 @@ class FlightController:
         """
         a = (float(attitude_rad[0]), float(attitude_rad[1]), float(attitude_rad[2]))
         w = (float(body_rate_rad_s[0]), float(body_rate_rad_s[1]), float(body_rate_rad_s[2]))
+        self._mark_stream()
         self._att_sp = _AttitudeTarget(self.t_s, a, w, thrust_n, climb_rate_m_s)
         self._tt_sp = None
 
     def thrust_torque_setpoint(self, thrust_n: float, torque_nm: Sequence[float]) -> None:
         """Thrust [N] and body torques [N m] (``thrust_torque`` mode); also a keep-alive."""
         t = (float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2]))
+        self._mark_stream()
         self._tt_sp = _ThrustTorqueTarget(self.t_s, float(thrust_n), t)
         self._att_sp = None
 
@@ -253,8 +326,29 @@ class FlightController:
         ts = [s.t_s for s in (self._att_sp, self._tt_sp) if s is not None]
         return self.t_s - max(ts) if ts else math.inf
 
+    def _mark_stream(self) -> None:
+        """A setpoint arrives: a new stream starts after a gap longer than PX4's 2 Hz rule."""
+        gap = 1.0 / self.params.px4.stream_min_hz
+        if self._stream_start is None or self.setpoint_age_s() > gap:
+            self._stream_start = self.t_s
+
     def _stream_alive(self) -> bool:
         return self.setpoint_age_s() < self.params.offboard_loss_timeout_s
+
+    def _stream_ready(self) -> bool:
+        """OFFBOARD may be entered (or armed in): PX4 wants setpoints at > 2 Hz for about
+        1 s before (px4 model); the other models only a live stream."""
+        if not self._stream_alive():
+            return False
+        if self.params.model != "px4":
+            return True
+        px = self.params.px4
+        start = self._stream_start if self._stream_start is not None else self.t_s
+        return self.setpoint_age_s() <= 1.0 / px.stream_min_hz and self.t_s - start >= px.stream_before_s
+
+    def position_estimate_valid(self) -> bool:
+        """The autopilot has a position estimate (ArduCopter: its EKF has an origin)."""
+        return self.t_s - self._boot_t >= self.params.ekf_origin_delay_s
 
     # ---- state queries ------------------------------------------------------------------
 
@@ -286,13 +380,17 @@ class FlightController:
             return self._deny("Arming denied: not landed")
         if not self.level():
             return self._deny("Arming denied: vehicle not level")
+        if not self.position_estimate_valid():
+            return self._deny("PreArm: Need Position Estimate")
         if self.mode is FcMode.OFFBOARD and self.params.offboard_requires_stream and (
-            not self._stream_alive()
+            not self._stream_ready()
         ):
             return self._deny("Arming denied: no offboard setpoint stream")
         if self.mode in (FcMode.LAND, FcMode.RETURN):
             return self._deny(f"Arming denied: not in {self.mode.name}")
         self.armed = True
+        if self._loop is not None:
+            self._loop.reset(self.plant.attitude_rad)
         self.home_m = np.array(self.plant.position_m, dtype=float)
         self._hold_here()
         self._landed_since = None
@@ -323,14 +421,25 @@ class FlightController:
         if mode is FlightMode.UNKNOWN:
             return CommandResult.UNSUPPORTED, "unknown mode"
         if (mode is FlightMode.OFFBOARD and self.params.offboard_requires_stream
-                and not self._stream_alive()):
+                and not self._stream_ready()):
             return self._deny("Switching to OFFBOARD denied: no setpoint stream")
-        self._enter(FcMode(mode.value))
+        fc_mode = FcMode(mode.value)
+        if fc_mode is FcMode.HOLD and self.params.model == "ardupilot":
+            fc_mode = FcMode.BRAKE  # the hold that does not depend on the sticks
+        self._enter(fc_mode)
+        return CommandResult.ACCEPTED, mode.name
+
+    def enter_mode(self, mode: FcMode) -> tuple[CommandResult, str]:
+        """Switch to an internal mode directly (the emulator's ArduCopter LOITER / BRAKE)."""
+        if mode is FcMode.OFFBOARD:
+            return self.set_mode(FlightMode.OFFBOARD)
+        self._enter(mode)
         return CommandResult.ACCEPTED, mode.name
 
     def _enter(self, mode: FcMode) -> None:
-        if mode in (FcMode.HOLD, FcMode.LAND, FcMode.RETURN, FcMode.MANUAL):
+        if mode in (FcMode.HOLD, FcMode.LAND, FcMode.RETURN, FcMode.MANUAL, FcMode.BRAKE, FcMode.LOITER):
             self._hold_here()
+            self._loiter_vz = float(self.plant.velocity_m_s[2])
         if mode is not self.mode:
             self._event(6, f"Mode {mode.name}")
         self.mode = mode
@@ -381,6 +490,7 @@ class FlightController:
     def update(self, dt_s: float) -> None:
         """Run mode logic and inner loops for one step of ``dt_s`` [s], stepping the plant."""
         p = self.params
+        self._dt = dt_s
         if self.armed and self.mode is FcMode.OFFBOARD and not self._stream_alive() and (
             self._att_sp is not None or self._tt_sp is not None
         ):
@@ -438,8 +548,16 @@ class FlightController:
                 goal = np.array([target[0], target[1], self._z_ref])
                 return self._position_mode(goal, np.array([0.0, 0.0, vz]), self._hold_yaw)
             return self._position_mode(self._hold_m, zero, self._hold_yaw)
-        if mode is FcMode.HOLD:
+        if mode in (FcMode.HOLD, FcMode.BRAKE):
             return self._position_mode(self._hold_m, zero, self._hold_yaw)
+        if mode is FcMode.LOITER:
+            # climb rate from the throttle stick: no RC -> the bottom -> PILOT_SPEED_DN
+            ap = p.ardupilot
+            step = ap.pilot_accel_z_m_s2 * dt_s
+            self._loiter_vz = max(-ap.pilot_speed_dn_m_s, self._loiter_vz - step)
+            goal = np.array([self._hold_m[0], self._hold_m[1], float(pos[2])])
+            return self._position_mode(goal, np.array([0.0, 0.0, self._loiter_vz]), self._hold_yaw,
+                                       z_velocity_only=True)
         if mode is FcMode.TAKEOFF:
             self._z_ref = min(self._takeoff_alt_m, self._z_ref + p.takeoff_speed_m_s * dt_s)
             goal = np.array([self._hold_m[0], self._hold_m[1], self._z_ref])
@@ -450,10 +568,13 @@ class FlightController:
             return self._position_mode(goal, np.array([0.0, 0.0, vz]), self._hold_yaw)
         if mode is FcMode.LAND:
             goal = np.array([self._hold_m[0], self._hold_m[1], float(pos[2])])
-            return self._position_mode(goal, np.array([0.0, 0.0, -p.land_speed_m_s]),
+            speed = p.land_speed_m_s
+            if p.model == "ardupilot" and self.height_m() > p.ardupilot.land_alt_low_m:
+                speed = p.ardupilot.land_speed_high_m_s
+            return self._position_mode(goal, np.array([0.0, 0.0, -speed]),
                                        self._hold_yaw, z_velocity_only=True)
         if mode is FcMode.RETURN:
-            goal = np.array([self.home_m[0], self.home_m[1], max(float(pos[2]), self.home_m[2] + 1.0)])
+            goal = np.array([self.home_m[0], self.home_m[1], self._return_altitude()])
             if float(np.linalg.norm(goal[:2] - pos[:2])) < 0.3:
                 self._enter(FcMode.LAND)
             return self._position_mode(goal, zero, self._hold_yaw)
@@ -462,11 +583,36 @@ class FlightController:
         r_d = rotation_from_euler(0.0, 0.0, yaw)
         return p.mass_kg * p.gravity_m_s2, self._attitude_torque(r_d, zero)
 
+    def _return_altitude(self) -> float:
+        """Altitude RETURN flies home at [m, world z]: ardupilot RTL_ALT within the cone
+        RTL_CONE_SLOPE x distance (at least RTL_ALT_MIN), never lower than now; px4
+        RTL_RETURN_ALT beyond RTL_MIN_DIST, else the current altitude; ideal home + 1 m."""
+        p = self.params
+        pos = np.asarray(self.plant.position_m, dtype=float)
+        z, home_z = float(pos[2]), float(self.home_m[2])
+        dist = float(np.linalg.norm(pos[:2] - self.home_m[:2]))
+        if p.model == "ardupilot":
+            ap = p.ardupilot
+            rel = min(ap.rtl_alt_m, max(ap.rtl_cone_slope * dist, ap.rtl_alt_min_m))
+            return max(z, home_z + rel)
+        if p.model == "px4":
+            return max(z, home_z + p.px4.rtl_return_alt_m) if dist > p.px4.rtl_min_dist_m else z
+        return max(z, home_z + p.return_alt_m)
+
     def _attitude_mode(self, sp: _AttitudeTarget) -> tuple[float, tuple[float, float, float]]:
         p = self.params
-        r_d = rotation_from_euler(*sp.attitude_rad)
-        torque = self._attitude_torque(r_d, np.asarray(sp.body_rate_rad_s, dtype=float))
+        att = sp.attitude_rad
+        if isinstance(self._loop, ArduCopterAttitude):
+            roll, pitch = self._loop.limit_lean(att[0], att[1])  # ANGLE_MAX
+            att = (roll, pitch, att[2])
+        r_d = rotation_from_euler(*att)
+        torque = self._attitude_torque(r_d, np.asarray(sp.body_rate_rad_s, dtype=float), att)
         if sp.thrust_n is not None:
+            if p.model == "ardupilot" and p.ardupilot.angle_boost:
+                a = self.plant.attitude_rad
+                cos_tilt = math.cos(float(a[0])) * math.cos(float(a[1]))
+                boost = min(1.0, 10.0 * cos_tilt) / min(1.0, max(0.1, cos_tilt))
+                return min(p.max_thrust_n, float(sp.thrust_n) * boost), torque
             return float(sp.thrust_n), torque
         # climb-rate semantics: vertical velocity loop, thrust compensated for tilt
         vz = float(self.plant.velocity_m_s[2])
@@ -508,8 +654,15 @@ class FlightController:
         thrust = min(p.max_thrust_n, max(0.0, thrust))
         return thrust, self._attitude_torque(r_d, np.zeros(3))
 
-    def _attitude_torque(self, r_d: np.ndarray, w_d: np.ndarray) -> tuple[float, float, float]:
+    def _attitude_torque(self, r_d: np.ndarray, w_d: np.ndarray,
+                         euler_d: tuple[float, float, float] | None = None) -> tuple[float, float, float]:
         a = self.plant.attitude_rad
+        if self._loop is not None:
+            if euler_d is None:
+                euler_d = euler_from_rotation(r_d)
+            if self.landed() and self.last_thrust_n < 0.8 * self.params.mass_kg * self.params.gravity_m_s2:
+                self._loop.reset(a)  # on the ground, spooled down: the loops relaxed
+            return self._loop.torque(self._dt, euler_d, a, self.plant.body_rate_rad_s)
         r = rotation_from_euler(float(a[0]), float(a[1]), float(a[2]))
         w = np.asarray(self.plant.body_rate_rad_s, dtype=float)
         e_r = 0.5 * _vee(r_d.T @ r - r.T @ r_d)

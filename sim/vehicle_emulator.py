@@ -22,6 +22,12 @@ Presents as (system 1, component 1):
   WPNAV_SPEED_DN 1.5 m/s); an invalid setpoint re-initialises GUIDED (holds position), as
   ``GCS_MAVLINK_Copter::handle_message_set_attitude_target`` does; attitude timeout
   GUID_TIMEOUT 3 s (level, hold altitude).
+* the autopilot model (``fc_params.model``, ``sim/autopilot_models.py``): with
+  ``ardupilot``, LOITER (5) and POSHOLD (16) descend without RC (throttle stick at the
+  bottom), BRAKE (17) holds; LOCAL_POSITION_NED only once the EKF has an origin
+  (``ekf_origin_delay_s``); before any SET_MESSAGE_INTERVAL the streams run at an
+  unconfigured port's rates (ATTITUDE 4 Hz, LOCAL_POSITION_NED 3 Hz), requests capped at
+  the 400 Hz main loop.
 
 Both: HEARTBEAT.autopilot names the flavour; AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE
 (148) or REQUEST_AUTOPILOT_CAPABILITIES; COMMAND_INT for the same commands as
@@ -85,8 +91,11 @@ _PX4_REQUEST: dict[tuple[int, int], FlightMode] = {
 }
 _ARDU_MODES: dict[FcMode, int] = {
     FcMode.MANUAL: 0, FcMode.HOLD: 5, FcMode.OFFBOARD: 4, FcMode.LAND: 9, FcMode.RETURN: 6,
-    FcMode.TAKEOFF: 4,
+    FcMode.TAKEOFF: 4, FcMode.BRAKE: 17, FcMode.LOITER: 5,
 }
+# with the ardupilot autopilot model: LOITER (5) and POSHOLD (16) take the climb rate from
+# the throttle stick, BRAKE (17) holds without it
+_ARDU_MODEL_REQUEST: dict[int, FcMode] = {5: FcMode.LOITER, 16: FcMode.LOITER, 17: FcMode.BRAKE}
 _ARDU_REQUEST: dict[int, FlightMode] = {
     0: FlightMode.MANUAL, 2: FlightMode.MANUAL, 5: FlightMode.HOLD, 16: FlightMode.HOLD,
     4: FlightMode.OFFBOARD, 20: FlightMode.OFFBOARD, 9: FlightMode.LAND, 6: FlightMode.RETURN,
@@ -314,6 +323,17 @@ class VehicleEmulator:
             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
             mavlink.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
         }
+        self._max_stream_hz = math.inf
+        if fc_params.model == "ardupilot":  # what an unconfigured ArduCopter port streams
+            rates = fc_params.ardupilot.stream_hz
+            ids = {"ATTITUDE": mavlink.MAVLINK_MSG_ID_ATTITUDE,
+                   "ATTITUDE_QUATERNION": mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                   "LOCAL_POSITION_NED": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                   "SYS_STATUS": mavlink.MAVLINK_MSG_ID_SYS_STATUS}
+            for name, msg_id in ids.items():
+                hz = rates.get(name)
+                self.stream_intervals_s[msg_id] = 1.0 / hz if hz else None
+            self._max_stream_hz = fc_params.ardupilot.max_stream_hz
         self._defaults = dict(self.stream_intervals_s)
         self._next_due: dict[int, float] = {}
         self._next_hb = 0.0
@@ -593,6 +613,8 @@ class VehicleEmulator:
             q = _quaternion_from_euler(*att)
             mav.send(mav.attitude_quaternion_encode(tb, *q, *rate))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if not self.fc.position_estimate_valid():
+                return  # ArduPilot: no LOCAL_POSITION_NED before the EKF has an origin
             mav.send(mav.local_position_ned_encode(tb, *pos, *vel))
 
     def _send_general(self, msg_id: int, tb: int) -> None:
@@ -768,6 +790,8 @@ class VehicleEmulator:
                 return CommandResult.UNSUPPORTED
             if self._ardupilot:
                 number = int(m.param2)
+                if fc.params.model == "ardupilot" and number in _ARDU_MODEL_REQUEST:
+                    return fc.enter_mode(_ARDU_MODEL_REQUEST[number])[0]
                 mode = _ARDU_REQUEST.get(number)
                 if mode is None:
                     return CommandResult.UNSUPPORTED
@@ -811,7 +835,8 @@ class VehicleEmulator:
             elif interval_us == 0:
                 self.stream_intervals_s[msg_id] = self._defaults[msg_id]
             else:
-                self.stream_intervals_s[msg_id] = max(interval_us * 1e-6, self.physics_dt_s)
+                self.stream_intervals_s[msg_id] = max(interval_us * 1e-6, self.physics_dt_s,
+                                                      1.0 / self._max_stream_hz)
             return CommandResult.ACCEPTED
         return CommandResult.UNSUPPORTED
 

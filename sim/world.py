@@ -57,6 +57,7 @@ import numpy as np
 from companion.sim.arm import ArmParams
 from companion.sim.contact import WallContact
 from companion.sim.coupled import CoupledPlant
+from companion.sim.disturbance import Wind
 from companion.sim.flight_controller import FlightController, FlightControllerParams
 from companion.sim.quadrotor import QuadrotorParams
 from companion.sim.sensors import (
@@ -193,7 +194,8 @@ class SimWorld:
     servo_command_timeout_s: the servos zero their command after this long without one
     [s] (None: never). joint_torque_limit_nm: per-joint |torque| limit [N m] (None: none).
     servo_temperature_c: the temperature every servo reports [°C]. status_text_history:
-    how many autopilot status texts to keep.
+    how many autopilot status texts to keep. wind: a :class:`~companion.sim.disturbance.Wind`
+    (mean wind and gusts as drag on the platform; None: still air).
     """
 
     def __init__(
@@ -216,6 +218,7 @@ class SimWorld:
         servo_temperature_c: float = 30.0,
         ground: bool = True,
         status_text_history: int = 64,
+        wind: Wind | None = None,
     ) -> None:
         quad = quad if quad is not None else QuadrotorParams()
         wall_model = WallContact(float(wall)) if isinstance(wall, (int, float)) else wall
@@ -259,6 +262,8 @@ class SimWorld:
         self.sensor_load: tuple[float, ...] = (0.0,) * 6
         self.ext_force_world_n: Vec3 = (0.0, 0.0, 0.0)
         self.ext_torque_body_nm: Vec3 = (0.0, 0.0, 0.0)
+        # wind and gusts as drag on the platform (None or inactive: no force at all)
+        self.wind = wind if wind is not None and wind.active else None
         self.steps = 0
         # called (under the world's lock) with every new force measurement: lets a
         # backend wait for samples on the world's steps rather than on a timer
@@ -467,6 +472,9 @@ class SimWorld:
             joint_torque = self._effective_joint_torque()
             self.applied_joint_torque_nm = joint_torque
             ef, et = self.ext_force_world_n, self.ext_torque_body_nm
+            if self.wind is not None:
+                fw = self.wind.force(self.t_s, self.plant.velocity_m_s)
+                ef = (ef[0] + float(fw[0]), ef[1] + float(fw[1]), ef[2] + float(fw[2]))
             self.plant.step(
                 dt_s, thrust_n, torque_nm, joint_torque,
                 ext_force_world_n=[float(ext_force_world_n[i]) + ef[i] for i in range(3)],

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.control.rbf_network import AdaptationGains, RBFBank, diagonal_centres
-from companion.control.sliding_mode import AxisLaw, ReachingGains, SurfaceGains
+from companion.control.sliding_mode import AxisLaw, ReachingGains, SurfaceGains, sig_power_slope
 from companion.control.variants import ControllerVariant
 
 Triple = tuple[float, float, float]
@@ -91,6 +91,31 @@ def add_torque_feedforward(torque_nm: Triple, feedforward_nm: Triple, limit_nm: 
         max(-l1, min(l1, torque_nm[1] + feedforward_nm[1])),
         max(-l2, min(l2, torque_nm[2] + feedforward_nm[2])),
     )
+
+
+def axis_slopes(surface: SurfaceGains, reaching: ReachingGains) -> tuple[float, float]:
+    """Small-error slopes of one translation channel [1/s]: the surface's
+    ``lambda = alpha1 + beta1 d sig^(mu1/nu1)/de`` at 0 (Eq. 14) and the reaching law's
+    ``kappa = alpha2 d sig^mu2/ds + D / phi`` at 0 (Eq. 18, boundary layer phi); near zero
+    the law is ``a = -(lambda + kappa) e_dot - lambda kappa e``."""
+    lam = surface.alpha1 + surface.beta1 * sig_power_slope(0.0, surface.power, surface.eps)
+    kap = reaching.alpha2 * sig_power_slope(0.0, reaching.mu2, reaching.eps)
+    kap += reaching.beta2 * sig_power_slope(0.0, reaching.nu2, reaching.eps)
+    if reaching.boundary_layer > 0.0:
+        kap += reaching.robust / reaching.boundary_layer
+    return lam, kap
+
+
+def attitude_lag_margin(lam: float, kap: float, attitude_tc_s: float) -> float:
+    """Gain margin [-] of a translation loop ``a = -(lambda + kappa) e_dot - lambda kappa e``
+    whose acceleration follows the command through the autopilot's attitude response,
+    modelled as a first-order lag of time constant ``attitude_tc_s`` [s]: the closed loop
+    ``tc s^3 + s^2 + (lambda + kappa) s + lambda kappa`` is stable iff (Routh)
+    ``lambda + kappa > tc lambda kappa``; the margin is their ratio (> 1 stable; the loop
+    limit-cycles at the tilt limit below 1, as 20 /s x/y gains did on ArduCopter's 0.15 s)."""
+    if attitude_tc_s <= 0.0 or lam * kap <= 0.0:
+        return math.inf
+    return (lam + kap) / (attitude_tc_s * lam * kap)
 
 
 @dataclass(frozen=True, slots=True)

@@ -302,6 +302,12 @@ class PlantCfg(Strict):
     joint_damping_nm_s: float = _f(0.0, unit="N m s", ge=0.0, le=10.0)
     wall_stiffness_n_m: float = _f(unit="N/m", gt=0.0, le=1e7)
     wall_damping_n_s_m: float = _f(unit="N s/m", ge=0.0, le=1e5)
+    wind_m_s: Vec3 = _f((0.0, 0.0, 0.0), unit="m/s", doc="mean wind (world x, y, z), drag on the platform")
+    turbulence_m_s: float = _f(0.0, unit="m/s", ge=0.0, le=10.0,
+                               doc="gust RMS per horizontal axis (Dryden-like; vertical half of it)")
+    turbulence_time_s: float = _f(2.0, unit="s", gt=0.0, le=60.0, doc="gust correlation time L/V")
+    wind_drag_n_s2_m2: float = _f(0.06, unit="N s^2/m^2", ge=0.0, le=5.0,
+                                  doc="0.5 rho Cd A of the vehicle: drag = k |w - v| (w - v)")
 
 
 class SensorsCfg(Strict):
@@ -353,11 +359,30 @@ class EstimationCfg(Strict):
     autopilot_attitude_wn_rad_s: Vec3 | None = _f(
         None, unit="rad/s", doc="attitude mode: natural frequency of the autopilot's attitude loop per axis")
     autopilot_attitude_zeta: float = _f(0.85, unit="-", gt=0.0, le=2.0, doc="its damping")
+    autopilot_attitude_tc_s: float | None = _f(
+        None, unit="s", ge=0.02, le=0.5,
+        doc="attitude mode: the autopilot's attitude response time constant as declared for this "
+            "vehicle (ArduCopter ~ ATC_INPUT_TC, PX4 ~ 1 / MC_ROLL_P); sizes the x/y loop check and the "
+            "predictor's attitude model (null: autopilot_attitude_wn_rad_s)")
     joint_command_delay_ticks: int = _f(
         0, unit="arm periods", ge=0, le=1, doc="joint commands act this many periods late: predict across it")
     contact_wall_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=400.0,
                                           doc="wall distance from the tool's contact below this (0 = off)")
     contact_wall_min_force_n: float = _f(0.5, unit="N", ge=0.0, le=50.0, doc="contact threshold for it")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _attitude_tc(cls, data: Any) -> Any:
+        """A declared attitude time constant sets the predictor's attitude model: critically
+        damped, ``wn = 2 / tc`` (two equal lags summing to tc), yaw included."""
+        if isinstance(data, dict) and data.get("autopilot_attitude_tc_s") is not None:
+            tc = data["autopilot_attitude_tc_s"]
+            if isinstance(tc, int | float) and not isinstance(tc, bool) and tc > 0:
+                data = dict(data)
+                wn = 2.0 / float(tc)
+                data["autopilot_attitude_wn_rad_s"] = (wn, wn, wn)
+                data["autopilot_attitude_zeta"] = 1.0
+        return data
 
 
 class FlightCfg(Strict):

@@ -16,7 +16,7 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -58,7 +58,7 @@ def build_world(profile: AppProfile) -> SimWorld:
     """The simulated vehicle and wall, with the plant's parameter errors and sensor models."""
     from companion.sim.arm import ArmParams
     from companion.sim.contact import WallContact
-    from companion.sim.disturbance import perturb_params
+    from companion.sim.disturbance import Wind, perturb_params
     from companion.sim.quadrotor import QuadrotorParams
     from companion.sim.sensors import build_sensor_models
     from companion.sim.world import SimWorld
@@ -93,8 +93,12 @@ def build_world(profile: AppProfile) -> SimWorld:
     sensors = build_sensor_models(s, profile.sim.seed)
     fc = SimWorld.default_fc_params(
         quad, arm, max_torque_nm=v.platform.max_torque_nm, max_thrust_n=v.platform.max_thrust_n,
-        offboard_loss_timeout_s=profile.sim.offboard_loss_timeout_s,
+        **_autopilot_model_fields(profile),
     )
+    wind = None
+    if any(p.wind_m_s) or p.turbulence_m_s > 0.0:
+        wind = Wind(p.wind_m_s, p.turbulence_m_s, correlation_time_s=p.turbulence_time_s,
+                    drag_coefficient_n_s2_m2=p.wind_drag_n_s2_m2, seed=profile.sim.seed + 7919)
     return SimWorld(
         quad=quad,
         arm=arm,
@@ -103,8 +107,32 @@ def build_world(profile: AppProfile) -> SimWorld:
         start_position_m=profile.sim.start_position_m,
         fc_params=fc,
         joint_torque_limit_nm=v.arm.torque_limit_nm,
+        wind=wind,
         **sensors,
     )
+
+
+def _autopilot_model_fields(profile: AppProfile) -> dict[str, Any]:
+    """Flight-controller fields of the profile's simulated autopilot (``sim.autopilot_model``):
+    ideal keeps ``sim.offboard_loss_timeout_s``; ardupilot / px4 take their stock mode
+    settings with ``sim.autopilot_params`` applied (GUID_TIMEOUT / COM_OF_LOSS_T included)."""
+    from companion.sim.autopilot_models import ArduCopterParams, apply_parameters
+    from companion.sim.flight_controller import params_for_model
+
+    assert profile.sim is not None
+    sim = profile.sim
+    model = sim.autopilot_model
+    if model == "ideal":
+        return {"offboard_loss_timeout_s": sim.offboard_loss_timeout_s}
+    params = apply_parameters(model, dict(sim.autopilot_params))
+    key = "ardupilot" if model == "ardupilot" else "px4"
+    if isinstance(params, ArduCopterParams):
+        params = dataclasses.replace(params, ekf_origin_delay_s=sim.autopilot_ekf_origin_delay_s)
+    base = params_for_model(model, **{key: params})
+    names = ("model", "ardupilot", "px4", "offboard_loss_timeout_s", "offboard_loss_action",
+             "offboard_requires_stream", "takeoff_speed_m_s", "land_speed_m_s", "auto_disarm_s",
+             "max_tilt_rad", "ekf_origin_delay_s")
+    return {n: getattr(base, n) for n in names}
 
 
 def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
@@ -199,9 +227,12 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         # both ends hold the key: the emulator refuses unsigned, wrongly signed, replayed frames
         key = None if key_file is None else load_signing_key(key_file, "devices.autopilot.signing_key_file")
         port = _free_udp_port()
+        fc_params = sim_world.flight_controller.params
+        flavour: Literal["px4", "ardupilot"] = "ardupilot" if fc_params.model == "ardupilot" else "px4"
         emulator = VehicleEmulator(
             sim_world.platform_port,
-            flavour="px4",
+            flavour=flavour,
+            hover_thrust_normalised=fc_params.px4.hover_thrust if fc_params.model == "px4" else 0.5,
             port=port,
             realtime=False,
             physics_hz=physics_hz,  # one emulator step per world step: the world's clock
@@ -219,9 +250,11 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         # serial link carries ATTITUDE and LOCAL_POSITION_NED at 250 Hz too)
         stream_hz = profile.sensors.pose_stream_hz or 250.0
         wire_device = MavlinkDevice(backend="mavlink", url=f"udpout:127.0.0.1:{port}",
-                                    telemetry_rate_hz=stream_hz, signing_key_file=key_file)
+                                    telemetry_rate_hz=stream_hz, signing_key_file=key_file,
+                                    flavour=flavour)
         autopilot = _mavlink(wire_device, profile, clock=world_clock)
-        description["autopilot"] = (f"mavlink driver <-> PX4 vehicle emulator on udp 127.0.0.1:{port}"
+        description["autopilot"] = (f"mavlink driver <-> {flavour} vehicle emulator "
+                                    f"({fc_params.model} model) on udp 127.0.0.1:{port}"
                                     + (" (signed)" if key is not None else ""))
         mavlink_drivers.append(autopilot)
     else:

@@ -1,0 +1,25 @@
+# The platform loop for a real autopilot's attitude loop (ArduCopter, PX4) in attitude
+# output mode. Included by the autopilot-model and SITL profiles after sim-wire.yaml.
+#
+# The x/y virtual accelerations reach the vehicle through the autopilot's attitude
+# response, a lag of 0.05-0.3 s (ArduCopter: ATC_INPUT_TC 0.15 s of input shaping, then
+# angle P 4.5 and the rate PIDs; PX4: about 1 / MC_ROLL_P). Near zero error the x/y law is
+# a = -(lambda + kappa) e_dot - lambda kappa e; behind a first-order lag tc the loop is
+# stable only while lambda + kappa > tc lambda kappa (Routh). The free-flight gains of
+# gains.yaml (lambda = kappa = 20 /s) fail that for any tc above 0.05 s: against
+# ArduCopter SITL they limit-cycled at the tilt limit (pitch +-20 deg at 0.75 Hz, 1 cm of
+# error already a full-tilt setpoint). Here lambda = kappa = 2.5 /s (an eighth of them):
+# gain margin 2.7 at tc = 0.3 s, 16 at 0.05 s; 1 cm of error asks for 0.06 m/s^2
+# (0.4 deg). The profile check (app_profile) refuses x/y gains with a margin below 2 for
+# the declared estimation.autopilot_attitude_tc_s.
+platform:
+  x: &xy_autopilot
+    surface: {alpha1: 1.3125, beta1: 0.0625, mu1: 3, nu1: 5, eps: 0.001}
+    reaching: {alpha2: 0.3125, beta2: 0.0625, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.025, boundary_layer: 0.02}
+  y: *xy_autopilot
+  # rbfnn: the x/y/z residual network learns at a fifth of the free-flight rate. At the
+  # full rate (5) its learnt acceleration chases the attitude lag and the hold grows into
+  # an oscillation (PX4 model, MC_PITCH_P 4: +-0.4 m after 15 s, then the geofence;
+  # ArduCopter model at ATC_INPUT_TC 0.3 s the same); at 1 both hold within 5 mm.
+  network:
+    learning_rate: 1.0

@@ -1,0 +1,144 @@
+"""The platform loop behind real autopilots' attitude loops, in closed loop: the hover
+mission (config/missions/hover.yaml) flown in-process against the ArduCopter and PX4
+models (config/app/sim-ardupilot.yaml, sim-px4.yaml) across attitude time constants and in
+wind, judged from the flight log (companion.study.flight_metrics); and the metrics themselves on a
+log with known figures."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from companion.flightlog.recorder import Recorder
+from companion.mission.phases import load_mission
+from companion.profiles.app_profile import APP_DIR, load_app_profile
+from companion.profiles.profile import ProfileError
+from companion.runtime.app import AppOptions, run_app
+from companion.study.flight_metrics import FlightMetrics, flight_metrics
+
+
+def _fly(tmp_path: Path, profile_name: str, overrides: list[str]) -> tuple[dict, FlightMetrics]:
+    profile = load_app_profile(APP_DIR / profile_name, overrides)
+    options = AppOptions(speed=float("inf"), out_dir=tmp_path, status=False)
+    summary = run_app(profile, load_mission("hover"), options)
+    return summary, flight_metrics(tmp_path / "flight.mcap", max_tilt_rad=profile.platform.max_tilt_rad)
+
+
+def _assert_clean(summary: dict, m: FlightMetrics, hold_rms_m: float = 0.05) -> None:
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    assert m.hold_duration_s >= 9.5
+    assert m.hold_rms_m <= hold_rms_m
+    assert m.max_tilt_deg <= 12.0
+    assert m.touchdown_m_s <= 1.0
+    assert m.landed_distance_m <= 0.2
+    # no limit cycle: the tilt setpoint never at its limit, the hold's pitch setpoint quiet
+    assert m.tilt_saturated_fraction == 0.0
+    assert m.hold_pitch_sp_p2p_deg < 4.0
+
+
+@pytest.mark.slow
+def test_ardupilot_model_flies_the_hover_mission(tmp_path: Path) -> None:
+    summary, m = _fly(tmp_path, "sim-ardupilot.yaml", [])
+    _assert_clean(summary, m)
+    assert m.pitch_rms_deg <= 3.0
+
+
+# ArduCopter: the time constant is ATC_INPUT_TC; PX4: about 1 / MC_PITCH_P plus the rate loop
+CASES = [
+    ("sim-ardupilot.yaml", "{ATC_INPUT_TC: 0.05}", 0.05),
+    ("sim-ardupilot.yaml", "{ATC_INPUT_TC: 0.3}", 0.3),
+    ("sim-px4.yaml", "{MC_ROLL_P: 12.0, MC_PITCH_P: 12.0, MPC_THR_HOVER: 0.49}", 0.1),
+    ("sim-px4.yaml", "{MC_ROLL_P: 4.0, MC_PITCH_P: 4.0, MPC_THR_HOVER: 0.49}", 0.25),
+    # measured: diverges (geofence after take-off) with the x/y gains at 2.5 /s and the
+    # network at learning rate 1; ArduCopter at ATC_INPUT_TC 0.3 s flies (hold 4 mm)
+    pytest.param("sim-px4.yaml", "{MC_ROLL_P: 3.33, MC_PITCH_P: 3.33, MPC_THR_HOVER: 0.49}", 0.3,
+                 marks=pytest.mark.xfail(strict=True, reason="PX4 model at MC_PITCH_P 3.33: not yet stable")),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("profile", "params", "tc"), CASES)
+def test_no_limit_cycle_across_attitude_time_constants(tmp_path: Path, profile: str, params: str,
+                                                       tc: float) -> None:
+    summary, m = _fly(tmp_path, profile, [f"sim.autopilot_params={params}",
+                                          f"estimation.autopilot_attitude_tc_s={tc}"])
+    _assert_clean(summary, m)
+    assert m.pitch_rms_deg <= 3.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", ["sim-ardupilot.yaml", "sim-px4.yaml"])
+def test_hover_in_wind_and_gusts(tmp_path: Path, profile: str) -> None:
+    """3 m/s of mean wind and 1 m/s RMS of gusts: hold RMS within 0.15 m."""
+    summary, m = _fly(tmp_path, profile, ["plant.wind_m_s=[3.0, 0.0, 0.0]", "plant.turbulence_m_s=1.0"])
+    _assert_clean(summary, m, hold_rms_m=0.15)
+
+
+def test_free_flight_gains_are_refused_behind_a_slow_attitude_loop() -> None:
+    """The free-flight x/y gains (20 /s) with a declared 0.15 s attitude response: refused
+    with the field and the margin, before anything flies."""
+    with pytest.raises(ProfileError, match=r"platform\.x: .*autopilot_attitude_tc_s = 0\.15"):
+        load_app_profile(APP_DIR / "sim-wire.yaml", ["estimation.autopilot_attitude_tc_s=0.15"])
+
+
+def test_unknown_autopilot_parameter_is_refused() -> None:
+    with pytest.raises(ProfileError, match=r"autopilot_params\.MC_ROLL_P: not a parameter of the ardupilot"):
+        load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={MC_ROLL_P: 4.0}"])
+    with pytest.raises(ProfileError, match=r"ATC_INPUT_TC: 5.0 out of range"):
+        load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={ATC_INPUT_TC: 5.0}"])
+
+
+def _synthetic_log(path: Path) -> None:
+    """A flight with known figures: up 1.5 m, a hold at x = 1.5 with a 1 cm x offset and a
+    0.02 rad pitch, down at 0.5 m/s to the ground 0.1 m from the start."""
+    fields = ["t_s", "x", "y", "z", "x_sp", "y_sp", "z_sp", "roll", "pitch", "yaw", "roll_sp", "pitch_sp",
+              "yaw_sp", "thrust_n", "torque_x", "torque_y", "torque_z"]
+    with Recorder(path) as rec:
+        plat = rec.channel("/platform", fields)
+        truth = rec.channel("/sim/truth", ["t_s", "force_n", "x", "y", "z", "pitch"])
+        rec.event(0.0, "phase", "0: takeoff started")
+        dt = 0.01
+        t = 0.0
+        state = "up"
+        z = 0.0
+        x = 0.0
+        x_sp = 0.0
+        while t < 40.0:
+            if state == "up":
+                z = min(1.5, z + 0.5 * dt)
+                if z >= 1.5:
+                    state = "goto"
+                    rec.event(t, "phase", "0: takeoff done")
+                    rec.event(t, "phase", "1: goto started")
+                    t_goto = t
+            elif state == "goto":
+                x_sp = min(1.5, 0.5 * (t - t_goto))
+                x = x_sp + (0.01 if x_sp >= 1.5 else 0.0)
+                if t - t_goto >= 13.0:
+                    state = "land"
+                    rec.event(t, "phase", "1: goto done")
+                    rec.event(t, "phase", "2: land started")
+            elif state == "land":
+                z = max(0.0, z - 0.5 * dt)
+            holding = state == "goto" and x_sp >= 1.5
+            pitch = 0.02 if holding else 0.0
+            x_true = 0.1 if state == "land" else x  # returned, lands 0.1 m from the start
+            plat.append(t, x, 0.0, z, x_sp, 0.0, 1.5, 0.0, pitch, 0.0, 0.0, pitch, 0.0, 22.0, 0.0, 0.0, 0.0)
+            truth.append(t, 0.0, x_true, 0.0, z, pitch)
+            t += dt
+
+
+def test_flight_metrics_on_a_known_log(tmp_path: Path) -> None:
+    path = tmp_path / "flight.mcap"
+    _synthetic_log(path)
+    m = flight_metrics(path)
+    assert m.hold_rms_m == pytest.approx(0.01, rel=0.01)  # one sample of the ramp ends on the goal
+    assert m.hold_duration_s == pytest.approx(10.0, abs=0.05)
+    assert m.hold_pitch_sp_p2p_deg <= math.degrees(0.02) + 1e-9
+    assert m.max_tilt_deg == pytest.approx(math.degrees(0.02), rel=1e-6)
+    assert m.touchdown_m_s == pytest.approx(0.5, rel=0.05)
+    assert m.landed_distance_m == pytest.approx(0.1, abs=1e-6)
+    assert m.tilt_saturated_fraction == 0.0
+    assert 0.0 < m.pitch_rms_deg < math.degrees(0.02)
