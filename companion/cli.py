@@ -297,11 +297,13 @@ companion: onboard software of a force-controlled aerial manipulator. Try:
 def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[object, object] | int:
     from companion.mission.phases import load_mission
     from companion.profiles.app_profile import load_app_profile
+    from companion.runtime.profile_checks import check_app_profile
     from companion.safety.faults import check_schedule, validate_fault_args
 
     try:
         faults = validate_fault_args(list(getattr(args, "faults", []) or []))
         profile = load_app_profile(profile_path, list(getattr(args, "overrides", []) or []), faults)
+        check_app_profile(profile, str(profile_path or "config/app/sim.yaml"))
         mission = load_mission(getattr(args, "mission", None) or profile.app.mission, profile,
                                str(profile_path or "config/app/sim.yaml"))
         check_schedule(profile.faults, [p.type for p in mission.phases], bool(getattr(args, "wire", False)))
@@ -426,10 +428,12 @@ def run_check(profile_path: Path) -> int:
     from companion.profiles.app_profile import load_app_profile
     from companion.runtime.devices import build_devices
     from companion.runtime.preflight import Check, run_preflight
+    from companion.runtime.profile_checks import check_app_profile
     from companion.runtime.scheduler import RealClock
 
     try:
         profile = load_app_profile(profile_path)
+        check_app_profile(profile, str(profile_path))
         mission = load_mission(profile.app.mission, profile, str(profile_path))
     except ProfileError as err:
         return _fail(err.problems)

@@ -11,11 +11,13 @@ from pathlib import Path
 
 import pytest
 
+from companion.cli import main
 from companion.flightlog.recorder import Recorder
 from companion.mission.phases import load_mission
 from companion.profiles.app_profile import APP_DIR, load_app_profile
 from companion.profiles.profile import ProfileError
 from companion.runtime.app import AppOptions, run_app
+from companion.runtime.profile_checks import check_app_profile
 from companion.study.flight_metrics import FlightMetrics, flight_metrics
 
 
@@ -76,18 +78,36 @@ def test_hover_in_wind_and_gusts(tmp_path: Path, profile: str) -> None:
     _assert_clean(summary, m, hold_rms_m=0.15)
 
 
-def test_free_flight_gains_are_refused_behind_a_slow_attitude_loop() -> None:
+def test_free_flight_gains_are_refused_behind_a_slow_attitude_loop(tmp_path: Path) -> None:
     """The free-flight x/y gains (20 /s) with a declared 0.15 s attitude response: refused
-    with the field and the margin, before anything flies."""
-    with pytest.raises(ProfileError, match=r"platform\.x: .*autopilot_attitude_tc_s = 0\.15"):
-        load_app_profile(APP_DIR / "sim-wire.yaml", ["estimation.autopilot_attitude_tc_s=0.15"])
+    with the file, the field and the margin, before anything flies (the app's own check)."""
+    profile = load_app_profile(APP_DIR / "sim-wire.yaml", ["estimation.autopilot_attitude_tc_s=0.15"])
+    with pytest.raises(ProfileError, match=r"sim-wire\.yaml: platform\.x: .*autopilot_attitude_tc_s = 0\.15"):
+        check_app_profile(profile, "sim-wire.yaml")
+    with pytest.raises(ProfileError, match=r"platform\.x: .*margin"):  # the app checks it too
+        run_app(profile, load_mission("hover"),
+                AppOptions(speed=float("inf"), out_dir=tmp_path / "run", status=False))
+    assert not (tmp_path / "run").exists()  # refused before the log folder
+    check_app_profile(load_app_profile(APP_DIR / "sim-ardupilot.yaml"), "sim-ardupilot.yaml")  # shipped: ok
+
+
+def test_the_command_line_refuses_them_with_one_line_and_exit_2(tmp_path: Path, capsys) -> None:
+    code = main(["--sim", "--speed", "inf", "--quiet", "--profile", str(APP_DIR / "sim-ardupilot.yaml"),
+                 "--set", "sim.autopilot_params={MC_ROLL_P: 4.0}", "--out", str(tmp_path / "run")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "sim-ardupilot.yaml: sim.autopilot_params.MC_ROLL_P: not a parameter of the ardupilot model" in err
+    assert not (tmp_path / "run").exists()
 
 
 def test_unknown_autopilot_parameter_is_refused() -> None:
-    with pytest.raises(ProfileError, match=r"autopilot_params\.MC_ROLL_P: not a parameter of the ardupilot"):
-        load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={MC_ROLL_P: 4.0}"])
-    with pytest.raises(ProfileError, match=r"ATC_INPUT_TC: 5.0 out of range"):
-        load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={ATC_INPUT_TC: 5.0}"])
+    wrong = load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={MC_ROLL_P: 4.0}"])
+    with pytest.raises(ProfileError,
+                       match=r"x\.yaml: sim\.autopilot_params\.MC_ROLL_P: not a parameter of the ardupilot"):
+        check_app_profile(wrong, "x.yaml")
+    high = load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={ATC_INPUT_TC: 5.0}"])
+    with pytest.raises(ProfileError, match=r"ATC_INPUT_TC: 5.0 out of range \(allowed: 0.0 .. 1.0\)"):
+        check_app_profile(high, "x.yaml")
 
 
 def _synthetic_log(path: Path) -> None:

@@ -53,11 +53,9 @@ RULES: dict[str, tuple[Path, tuple[str, ...], tuple[str, ...]]] = {
     "profiles": (
         ROOT / "companion" / "profiles",
         # the `faults:` section's schema lives with the fault kinds (companion.safety.faults);
-        # the app profile's cross-checks (the x/y loop's margin behind the declared attitude
-        # response, the sim autopilot's parameter names) call into control, study.builders
-        # and sim.autopilot_models: to be moved out of the schema
-        ("companion.profiles", "companion.safety.faults", "companion.control.platform_controller",
-         "companion.study.builders", "companion.sim.autopilot_models", "pydantic", "pydantic_core", "yaml"),
+        # cross-checks against the laws and the plant run where the app is built
+        # (companion.runtime.profile_checks)
+        ("companion.profiles", "companion.safety.faults", "pydantic", "pydantic_core", "yaml"),
         ("asyncio", "socket", "threading", "subprocess"),
     ),
     "flightlog": (

@@ -11,7 +11,6 @@ can fly with a simulated arm, or a real arm run on the bench against a simulated
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -271,25 +270,9 @@ class SimWorldCfg(Strict):
         "(e.g. ATC_INPUT_TC, MC_ROLL_P, GUID_TIMEOUT, COM_OF_LOSS_T); unset ones keep the stock default [-]")
     autopilot_ekf_origin_delay_s: float = _f(
         0.0, unit="s", ge=0.0, le=120.0, doc="ardupilot model: no position estimate this long after boot")
-
-    @model_validator(mode="after")
-    def _autopilot_params(self) -> SimWorldCfg:
-        from companion.sim.autopilot_models import parameter_names
-
-        allowed = parameter_names(self.autopilot_model)
-        for name, value in self.autopilot_params.items():
-            if name not in allowed:
-                raise ValueError(
-                    f"autopilot_params.{name}: not a parameter of the {self.autopilot_model} model "
-                    f"(allowed: {', '.join(sorted(allowed)) or 'none for ideal'})")
-            lo, hi = allowed[name]
-            if not (math.isfinite(value) and lo <= value <= hi):
-                raise ValueError(f"autopilot_params.{name}: {value} out of range (allowed: {lo} .. {hi})")
-        return self
-
-
-_MIN_ATTITUDE_LAG_MARGIN = 2.0
-"""Gain margin the x/y loops need behind the declared attitude lag (attitude_lag_margin)."""
+    # autopilot_params' names and ranges, and the x/y loops' margin behind a declared
+    # attitude lag, are checked against the model and the laws where the app is built
+    # (companion.runtime.profile_checks): the schema imports neither
 
 
 class AppProfile(Strict):
@@ -322,21 +305,6 @@ class AppProfile(Strict):
         if self.sim is not None and not fence.contains(self.sim.start_position_m):
             raise ValueError(f"sim.start_position_m: {list(self.sim.start_position_m)} m is outside the "
                              f"geofence (allowed: {fence.describe()})")
-        tc = self.estimation.autopilot_attitude_tc_s
-        if tc is not None and self.platform.output_mode == "attitude":
-            from companion.control.platform_controller import attitude_lag_margin, axis_slopes
-            from companion.study.builders import reaching_gains, surface_gains
-
-            for name in ("x", "y"):
-                axis = getattr(self.platform, name)
-                lam, kap = axis_slopes(surface_gains(axis.surface), reaching_gains(axis.reaching))
-                margin = attitude_lag_margin(lam, kap, tc)
-                if margin < _MIN_ATTITUDE_LAG_MARGIN:
-                    raise ValueError(
-                        f"platform.{name}: slopes lambda {lam:.3g} /s, kappa {kap:.3g} /s limit-cycle behind "
-                        f"an attitude response of estimation.autopilot_attitude_tc_s = {tc:g} s (margin "
-                        f"{margin:.2f}, allowed: >= {_MIN_ATTITUDE_LAG_MARGIN}; "
-                        "e.g. config/autopilot-attitude.yaml)")
         if isinstance(self.devices.autopilot, MavlinkDevice) and self.platform.output_mode != "attitude":
             raise ValueError(
                 "platform.output_mode: MAVLink autopilots take attitude + thrust only; set 'attitude'"

@@ -49,6 +49,7 @@ from companion.runtime.devices import DeviceSet, build_devices
 from companion.runtime.lockstep import SimLockstep
 from companion.runtime.platform_loop import LoopExchange, LoopWatchdog, PlatformLoop, RotorOutput
 from companion.runtime.preflight import run_preflight
+from companion.runtime.profile_checks import check_app_profile
 from companion.runtime.scheduler import (
     FixedRateLoop,
     LoopTiming,
@@ -85,6 +86,7 @@ class App:
     """Wires one flight: build with a validated profile and mission, then ``await run()``."""
 
     def __init__(self, profile: AppProfile, mission: Mission, options: AppOptions) -> None:
+        check_app_profile(profile)  # before anything is built, opened or armed
         self.profile = profile
         self.mission = mission
         self.options = options
