@@ -23,3 +23,12 @@ platform:
   # ArduCopter model at ATC_INPUT_TC 0.3 s the same); at 1 both hold within 5 mm.
   network:
     learning_rate: 1.0
+# The stowed arm is held along the thrust axis, not the true vertical (arm.hold_frame;
+# companion.control.vehicle_controller.arm_joint_step): holding it vertical while the vehicle
+# tilts to accelerate takes ~2.4 N m/rad x pitch at joint 1, whose reaction pitches the body
+# further, and behind ArduCopter's stock attitude loop (3.6 N m/rad) the x loop then
+# limit-cycled at 0.5-0.7 Hz. Hover mission, hold RMS / pitch setpoint peak to peak: ArduCopter
+# model 22.5 mm / 5.1 deg with the level hold, 5.6 mm / 2.0 deg with this; PX4 model 37 mm /
+# 6.8 deg, 8.9 mm / 2.2 deg (y, where the planar arm has no joint, held ~2 mm throughout).
+arm:
+  hold_frame: body

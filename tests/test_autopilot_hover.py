@@ -12,12 +12,15 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
+from companion.control.variants import ControllerVariant
+from companion.control.vehicle_controller import Pose
 from companion.flightlog.recorder import Recorder
 from companion.mission.phases import load_mission
 from companion.profiles.app_profile import APP_DIR, load_app_profile
 from companion.profiles.profile import ProfileError
 from companion.runtime.app import AppOptions, run_app
 from companion.runtime.profile_checks import check_app_profile
+from companion.study.builders import build_vehicle_controller
 from companion.study.flight_metrics import FlightMetrics, flight_metrics
 
 
@@ -162,3 +165,27 @@ def test_flight_metrics_on_a_known_log(tmp_path: Path) -> None:
     assert m.landed_distance_m == pytest.approx(0.1, abs=1e-6)
     assert m.tilt_saturated_fraction == 0.0
     assert 0.0 < m.pitch_rms_deg < math.degrees(0.02)
+
+
+def _hold_torque(hold_frame: str, pitch_rad: float) -> tuple[float, float, float]:
+    """Joint torques [N m] of the stowed hold with the arm along the body axis (q = 0)
+    while the body is pitched ``pitch_rad`` (as when it tilts to accelerate)."""
+    profile = load_app_profile(APP_DIR / "sim-ardupilot.yaml", [f"arm.hold_frame={hold_frame}"])
+    vc = build_vehicle_controller(profile, ControllerVariant(profile.app.controller))
+    pose = Pose((0.0, 0.0, 1.5), (0.0, 0.0, 0.0), (0.0, pitch_rad, 0.0), (0.0, 0.0, 0.0))
+    zero = (0.0, 0.0, 0.0)
+    return vc.arm_joint_step(0.001, pose, zero, zero, 0.0, zero, zero, zero).torque_nm
+
+
+def test_a_body_frame_hold_puts_no_tilt_torque_on_the_body() -> None:
+    """Held vertical in the world (level frame), the stowed arm answers a 0.05 rad tilt with
+    a joint-1 torque whose reaction tilts the body further; held along the body axis, the
+    torque does not depend on the tilt. The hover flights above against both autopilot
+    models limit-cycled in x without it (ArduCopter hold RMS 22.5 mm, pitch setpoint
+    5.1 deg peak to peak)."""
+    level = _hold_torque("level", 0.05)[0] - _hold_torque("level", 0.0)[0]
+    body = _hold_torque("body", 0.05)[0] - _hold_torque("body", 0.0)[0]
+    assert abs(level) > 0.05  # N m (10.6: the law pulls link 1 back to the true vertical)
+    assert body == pytest.approx(0.0, abs=1e-9)
+    assert load_app_profile(APP_DIR / "sim-wire.yaml").arm.hold_frame == "level"  # others unchanged
+    assert load_app_profile(APP_DIR / "sim-px4.yaml").arm.hold_frame == "body"

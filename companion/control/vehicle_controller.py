@@ -104,6 +104,7 @@ class VehicleController:
         autopilot_attitude_wn_rad_s: Triple | None = None,
         autopilot_attitude_zeta: float = 0.85,
         joint_command_delay_ticks: int = 0,
+        hold_in_body_frame: bool = False,
     ) -> None:
         """``max_torque_nm``: rotor torque limits for :meth:`rotor_torque` [N m].
         ``predictor``: latency compensation for :meth:`estimate` (None: pass-through).
@@ -122,7 +123,9 @@ class VehicleController:
         period after it is sent (MIT servos answer a command with the state they had
         when it arrived: at 1 kHz the loop sees one period of delay). With 1,
         :meth:`predict_joints` integrates the measured joints one period ahead under the
-        torque still acting, and :meth:`rotor_torque` cancels the reaction of that torque."""
+        torque still acting, and :meth:`rotor_torque` cancels the reaction of that torque.
+        ``hold_in_body_frame``: a joint-space hold (:meth:`arm_joint_step` with a constant
+        reference) measures link 1 from the body axis instead of the true vertical."""
         self.platform = platform
         self.arm = arm
         self.impedance = impedance
@@ -149,6 +152,7 @@ class VehicleController:
         self._attitude_setpoint: Triple | None = None
         self.joint_command_delay_ticks = joint_command_delay_ticks
         self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
+        self.hold_in_body_frame = hold_in_body_frame
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float,
                  platform_torque_nm: Triple, contact_force_n: float = 0.0,
@@ -269,9 +273,24 @@ class VehicleController:
         ref_qd: Triple,
         ref_qdd: Triple,
     ) -> ArmCommand:
-        """Joint-space move or hold of the level-frame joints (free space, Eqs. 42-49 with J = I)."""
+        """Joint-space move or hold of the level-frame joints (free space, Eqs. 42-49 with J = I).
+
+        With ``hold_in_body_frame``, a hold (``ref_qd = ref_qdd = 0``) is of the body-frame
+        joints: the law then takes the thrust axis for the vertical. Why: the vehicle
+        accelerates by tilting, ``a_x = g tan(theta)``, and keeping the links vertical in the
+        world against that takes a joint-1 torque of about ``sum_i m_i l_ci g theta``
+        (2.4 N m/rad for this arm) whose reaction tilts the body further. In
+        ``thrust_torque`` mode the rotor torques cancel it (:meth:`rotor_torque`); in
+        ``attitude`` mode only the autopilot's attitude loop resists it, and ArduCopter's
+        stock stiffness is ATC_ANG_PIT_P x ATC_RAT_PIT_P x its torque authority = 4.5 x
+        0.135 x 6 N m = 3.6 N m/rad: two thirds of it gone, the x loop limit-cycled at
+        0.67 Hz. Along the thrust axis, the apparent vertical while tilting to accelerate,
+        the hold needs no torque for it."""
         self.in_contact = False
-        ql, qdl = self.level_joints(pose, q, qd)
+        if self.hold_in_body_frame and not any(ref_qd) and not any(ref_qdd):
+            ql, qdl = q, qd
+        else:
+            ql, qdl = self.level_joints(pose, q, qd)
         ref = ArmReference(ArmSpace.JOINT, ref_q, ref_qd, ref_qdd)
         cmd = self.arm.step(dt, ref, ArmMeasurement(ql, qdl, force_n))
         self._after_arm(cmd, force_n, ql, self.arm.kinematics.forward(ref_q))

@@ -287,6 +287,11 @@ class ArmControl(ArmAxes):
     network: ResidualNetworkCfg
     paper_gains: ArmAxes
     paper_network: ArmPaperNetworkCfg
+    hold_frame: Literal["level", "body"] = Field(
+        "level", description="a joint-space hold (constant reference, out of contact) measures link 1 "
+        "from the true vertical ('level', the paper's frame) or from the body axis ('body': the arm held "
+        "along the thrust axis, which puts no torque on the body while the vehicle tilts to accelerate; "
+        "for attitude output mode behind a real autopilot, config/autopilot-attitude.yaml) [-]")
 
 
 # ---------------------------------------------------------------- plant, sensors, scenario

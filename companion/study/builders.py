@@ -176,6 +176,7 @@ def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVari
         autopilot_attitude_wn_rad_s=est.autopilot_attitude_wn_rad_s if est.enabled else None,
         autopilot_attitude_zeta=est.autopilot_attitude_zeta,
         joint_command_delay_ticks=est.joint_command_delay_ticks if est.enabled else 0,
+        hold_in_body_frame=profile.arm.hold_frame == "body",
     )
 
 
