@@ -40,7 +40,7 @@ from companion.drivers.base import (
     ThrustTorqueSetpoint,
     VehicleState,
 )
-from companion.sim.flight_controller import CommandResult
+from companion.sim.flight_controller import CommandResult, FcMode
 from companion.sim.world import ForceMeasurement, SimWorld
 
 __all__ = ["SimAutopilot", "SimForceSensor", "SimJointActuators"]
@@ -64,7 +64,9 @@ class SimAutopilot(AsyncDevice):
     world clock. While the world's autopilot link is cut (``world.set_autopilot_link``) the
     state and status freeze at their last values, ``link_ok`` is False, setpoints are lost
     (counted ``link_down``) and commands time out; with only the telemetry cut the state
-    freezes and the rest goes through.
+    freezes and the rest goes through. ``status().autopilot_decision`` says when the flight
+    controller is armed in a mode the companion's last command did not leave it in (its
+    own failsafe), as the MAVLink driver does, so the supervisor never countermands it.
     """
 
     flavour = Flavour.SIM
@@ -82,6 +84,7 @@ class SimAutopilot(AsyncDevice):
         self._seq0 = 0
         self.mocap_poses = 0
         self._status: AutopilotStatus | None = None
+        self._requested: FcMode | None = None  # the mode the companion's last command left it in
 
     async def _open(self) -> None:
         self._seq0 = self.world.pose_measurement.seq
@@ -128,8 +131,24 @@ class SimAutopilot(AsyncDevice):
             stamp_s=w.t_s, armed=fc.armed, mode=fc.mode.flight_mode, battery_v=w.battery_v,
             link_ok=w.autopilot_link_up and self._age_s() < self.link_timeout_s,
             status_text=texts[-1][2] if texts else "",
+            autopilot_decision=self._decision(),
         )
         return self._status
+
+    def _decision(self) -> str:
+        """``AutopilotStatus.autopilot_decision``, as the MAVLink driver judges it: armed in a
+        mode the companion's last command did not leave it in (the offboard-loss failsafe,
+        COM_OF_LOSS_T -> COM_OBL_RC_ACT on the PX4 model, HOLD on the ideal one). The
+        autopilot's own plans are not decisions: TAKEOFF then HOLD (PX4 AUTO.TAKEOFF ->
+        AUTO.LOITER), RETURN then LAND at home."""
+        fc = self.world.flight_controller
+        now, asked = fc.mode, self._requested
+        if not fc.armed or asked is None or now is asked:
+            return ""
+        if (asked, now) in ((FcMode.TAKEOFF, FcMode.HOLD), (FcMode.RETURN, FcMode.LAND)):
+            self._requested = now
+            return ""
+        return f"{now.name}: the autopilot left {asked.name} by itself"
 
     def health(self) -> DeviceHealth:
         age = self._age_s()
@@ -193,6 +212,7 @@ class SimAutopilot(AsyncDevice):
     async def arm(self) -> None:
         self._linked("arm")
         self._check("arm", self.world.flight_controller.arm())
+        self._requested = self.world.flight_controller.mode
 
     async def disarm(self, force: bool = False) -> None:
         self._linked("disarm")
@@ -201,15 +221,18 @@ class SimAutopilot(AsyncDevice):
     async def set_mode(self, mode: FlightMode) -> None:
         self._linked(f"set_mode {mode.name}")
         self._check(f"set_mode {mode.name}", self.world.flight_controller.set_mode(mode))
+        self._requested = self.world.flight_controller.mode  # ArduCopter's HOLD is BRAKE
 
     async def takeoff(self, altitude_m: float) -> None:
         """Climb ``altitude_m`` [m] above home (PX4 semantics: TAKEOFF mode, then HOLD)."""
         self._linked("takeoff")
         self._check("takeoff", self.world.flight_controller.takeoff(altitude_m))
+        self._requested = self.world.flight_controller.mode
 
     async def land(self) -> None:
         self._linked("land")
         self._check("land", self.world.flight_controller.land())
+        self._requested = self.world.flight_controller.mode
 
 
 class SimJointActuators(AsyncDevice):

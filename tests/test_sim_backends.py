@@ -432,3 +432,38 @@ def test_vehicle_emulator_flies_the_world_through_the_platform_port() -> None:
     assert world.t_s == pytest.approx(3.0)
     assert abs(world.plant.position_m[2] - 1.0) < 0.15  # the coupled plant, arm included
     assert world.joint_measurement.seq == seq0 + 1500  # sensors sampled every step
+
+
+def test_the_autopilots_own_failsafe_is_reported_as_its_decision() -> None:
+    """As the MAVLink driver does: armed in a mode the companion's last command did not leave
+    it in (here the offboard-loss HOLD after COM_OF_LOSS_T) is ``autopilot_decision``; a
+    mode the companion asks for clears it."""
+    world = SimWorld(fc_params=SimWorld.default_fc_params(offboard_loss_timeout_s=0.2))
+    ap = SimAutopilot(world)
+
+    async def scenario() -> None:
+        async with ap:
+            w = world.weight_n
+
+            def send(thrust: float) -> Callable[[], None]:
+                return lambda: ap.send_attitude_target(AttitudeSetpoint(world.t_s, thrust, (0.0, 0.0, 0.0)))
+
+            await step_until(world, lambda: world.t_s > 0.3, 1.0, send(0.0))
+            await ap.set_mode(FlightMode.OFFBOARD)
+            await ap.arm()
+            assert ap.status().autopilot_decision == ""
+            await step_until(world, lambda: world.plant.position_m[2] > 0.5, 3.0, send(1.2 * w))
+            assert ap.status().autopilot_decision == ""  # flying what it was asked
+            t_stop = world.t_s
+            await step_until(world, lambda: world.t_s > t_stop + 0.5, 1.0)  # the companion silent
+            status = ap.status()
+            assert status.mode is FlightMode.HOLD
+            assert status.autopilot_decision == "HOLD: the autopilot left OFFBOARD by itself"
+            await ap.set_mode(FlightMode.HOLD)  # the companion asks for it: no longer the autopilot's own
+            assert ap.status().autopilot_decision == ""
+            await ap.land()
+            assert ap.status().autopilot_decision == ""
+            await step_until(world, lambda: not ap.status().armed, 10.0)
+            assert ap.status().autopilot_decision == ""
+
+    asyncio.run(scenario())
