@@ -56,10 +56,10 @@ CASES = [
     ("sim-ardupilot.yaml", "{ATC_INPUT_TC: 0.3}", 0.3),
     ("sim-px4.yaml", "{MC_ROLL_P: 12.0, MC_PITCH_P: 12.0, MPC_THR_HOVER: 0.49}", 0.1),
     ("sim-px4.yaml", "{MC_ROLL_P: 4.0, MC_PITCH_P: 4.0, MPC_THR_HOVER: 0.49}", 0.25),
-    # measured: diverges (geofence after take-off) with the x/y gains at 2.5 /s and the
-    # network at learning rate 1; ArduCopter at ATC_INPUT_TC 0.3 s flies (hold 4 mm)
-    pytest.param("sim-px4.yaml", "{MC_ROLL_P: 3.33, MC_PITCH_P: 3.33, MPC_THR_HOVER: 0.49}", 0.3,
-                 marks=pytest.mark.xfail(strict=True, reason="PX4 model at MC_PITCH_P 3.33: not yet stable")),
+    # diverged (geofence after take-off) while the stowed arm was held vertical in the world
+    # (arm.hold_frame: level): its joint-1 torque against the tilt ate the attitude loop's
+    # stiffness; flies with the body-frame hold of config/autopilot-attitude.yaml
+    ("sim-px4.yaml", "{MC_ROLL_P: 3.33, MC_PITCH_P: 3.33, MPC_THR_HOVER: 0.49}", 0.3),
 ]
 
 
