@@ -52,7 +52,9 @@ RULES: dict[str, tuple[Path, tuple[str, ...], tuple[str, ...]]] = {
     ),
     "profiles": (
         ROOT / "companion" / "profiles",
-        # the `faults:` section's schema lives with the fault kinds (companion.safety.faults)
+        # the `faults:` section's schema lives with the fault kinds (companion.safety.faults);
+        # cross-checks against the laws and the plant run where the app is built
+        # (companion.runtime.profile_checks)
         ("companion.profiles", "companion.safety.faults", "pydantic", "pydantic_core", "yaml"),
         ("asyncio", "socket", "threading", "subprocess"),
     ),

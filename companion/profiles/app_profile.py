@@ -262,6 +262,17 @@ class SimWorldCfg(Strict):
     joint_command_delay_ticks: int = _f(
         0, unit="arm periods", ge=0, le=1,
         doc="with sensors.enabled: a joint command acts one period late (MIT servo bus)")
+    autopilot_model: Literal["ideal", "ardupilot", "px4"] = Field(
+        "ideal", description="the simulated autopilot: its attitude loop and mode semantics "
+        "(companion.sim.autopilot_models; ideal = the 35 rad/s PD) [-]")
+    autopilot_params: dict[str, float] = Field(
+        default_factory=dict, description="the simulated autopilot's parameters by their real names "
+        "(e.g. ATC_INPUT_TC, MC_ROLL_P, GUID_TIMEOUT, COM_OF_LOSS_T); unset ones keep the stock default [-]")
+    autopilot_ekf_origin_delay_s: float = _f(
+        0.0, unit="s", ge=0.0, le=120.0, doc="ardupilot model: no position estimate this long after boot")
+    # autopilot_params' names and ranges, and the x/y loops' margin behind a declared
+    # attitude lag, are checked against the model and the laws where the app is built
+    # (companion.runtime.profile_checks): the schema imports neither
 
 
 class AppProfile(Strict):

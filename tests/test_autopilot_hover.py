@@ -1,0 +1,197 @@
+"""The platform loop behind real autopilots' attitude loops, in closed loop: the hover
+mission (config/missions/hover.yaml) flown in-process against the ArduCopter and PX4
+models (config/app/sim-ardupilot.yaml, sim-px4.yaml) across attitude time constants and in
+wind, judged from the flight log (companion.study.flight_metrics); and the metrics themselves on a
+log with known figures."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+from companion.control.variants import ControllerVariant
+from companion.control.vehicle_controller import Pose
+from companion.flightlog.recorder import Recorder
+from companion.mission.phases import load_mission
+from companion.profiles.app_profile import APP_DIR, load_app_profile
+from companion.profiles.profile import ProfileError
+from companion.runtime.app import AppOptions, run_app
+from companion.runtime.profile_checks import check_app_profile
+from companion.study.builders import build_vehicle_controller
+from companion.study.flight_metrics import FlightMetrics, flight_metrics
+
+
+def _fly(tmp_path: Path, profile_name: str, overrides: list[str]) -> tuple[dict, FlightMetrics]:
+    profile = load_app_profile(APP_DIR / profile_name, overrides)
+    options = AppOptions(speed=float("inf"), out_dir=tmp_path, status=False)
+    summary = run_app(profile, load_mission("hover"), options)
+    return summary, flight_metrics(tmp_path / "flight.mcap", max_tilt_rad=profile.platform.max_tilt_rad)
+
+
+def _assert_clean(summary: dict, m: FlightMetrics, hold_rms_m: float = 0.05) -> None:
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    assert m.hold_duration_s >= 9.5
+    assert m.hold_rms_m <= hold_rms_m
+    assert m.max_tilt_deg <= 12.0
+    assert m.touchdown_m_s <= 1.0
+    assert m.landed_distance_m <= 0.2
+    # no limit cycle: the tilt setpoint never at its limit, the hold's pitch setpoint quiet
+    assert m.tilt_saturated_fraction == 0.0
+    assert m.hold_pitch_sp_p2p_deg < 4.0
+
+
+@pytest.mark.slow
+def test_ardupilot_model_flies_the_hover_mission(tmp_path: Path) -> None:
+    summary, m = _fly(tmp_path, "sim-ardupilot.yaml", [])
+    _assert_clean(summary, m)
+    assert m.pitch_rms_deg <= 3.0
+
+
+# ArduCopter: the time constant is ATC_INPUT_TC; PX4: about 1 / MC_PITCH_P plus the rate loop
+CASES = [
+    ("sim-ardupilot.yaml", "{ATC_INPUT_TC: 0.05}", 0.05),
+    ("sim-ardupilot.yaml", "{ATC_INPUT_TC: 0.3}", 0.3),
+    ("sim-px4.yaml", "{MC_ROLL_P: 12.0, MC_PITCH_P: 12.0, MPC_THR_HOVER: 0.49}", 0.1),
+    ("sim-px4.yaml", "{MC_ROLL_P: 4.0, MC_PITCH_P: 4.0, MPC_THR_HOVER: 0.49}", 0.25),
+    # diverged (geofence after take-off) while the stowed arm was held vertical in the world
+    # (arm.hold_frame: level): its joint-1 torque against the tilt ate the attitude loop's
+    # stiffness; flies with the body-frame hold of config/autopilot-attitude.yaml
+    ("sim-px4.yaml", "{MC_ROLL_P: 3.33, MC_PITCH_P: 3.33, MPC_THR_HOVER: 0.49}", 0.3),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("profile", "params", "tc"), CASES)
+def test_no_limit_cycle_across_attitude_time_constants(tmp_path: Path, profile: str, params: str,
+                                                       tc: float) -> None:
+    summary, m = _fly(tmp_path, profile, [f"sim.autopilot_params={params}",
+                                          f"estimation.autopilot_attitude_tc_s={tc}"])
+    _assert_clean(summary, m)
+    assert m.pitch_rms_deg <= 3.0
+
+
+# Known failures (issue 11), measured on the hover mission with 3 m/s wind and 1 m/s gusts:
+# ArduCopter model hold 109 mm (within 150) but the hold's pitch setpoint 5.7 deg peak to
+# peak (limit 4); PX4 model diverged at ~25 s (pitch 62 deg, geofence) once the stowed arm
+# is held in the body frame (its 0.18 kg m^2 adds to the body's 0.032 in pitch), and
+# 7.6 deg peak to peak with the level-frame hold. strict: the marker goes when they fly.
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="in wind the hold's pitch setpoint exceeds 4 deg p-p (issue 11)")
+@pytest.mark.parametrize("profile", ["sim-ardupilot.yaml", "sim-px4.yaml"])
+def test_hover_in_wind_and_gusts(tmp_path: Path, profile: str) -> None:
+    """3 m/s of mean wind and 1 m/s RMS of gusts: hold RMS within 0.15 m."""
+    summary, m = _fly(tmp_path, profile, ["plant.wind_m_s=[3.0, 0.0, 0.0]", "plant.turbulence_m_s=1.0"])
+    _assert_clean(summary, m, hold_rms_m=0.15)
+
+
+def test_free_flight_gains_are_refused_behind_a_slow_attitude_loop(tmp_path: Path) -> None:
+    """The free-flight x/y gains (20 /s) with a declared 0.15 s attitude response: refused
+    with the file, the field and the margin, before anything flies (the app's own check)."""
+    profile = load_app_profile(APP_DIR / "sim-wire.yaml", ["estimation.autopilot_attitude_tc_s=0.15"])
+    with pytest.raises(ProfileError, match=r"sim-wire\.yaml: platform\.x: .*autopilot_attitude_tc_s = 0\.15"):
+        check_app_profile(profile, "sim-wire.yaml")
+    with pytest.raises(ProfileError, match=r"platform\.x: .*margin"):  # the app checks it too
+        run_app(profile, load_mission("hover"),
+                AppOptions(speed=float("inf"), out_dir=tmp_path / "run", status=False))
+    assert not (tmp_path / "run").exists()  # refused before the log folder
+    check_app_profile(load_app_profile(APP_DIR / "sim-ardupilot.yaml"), "sim-ardupilot.yaml")  # shipped: ok
+
+
+def test_the_command_line_refuses_them_with_one_line_and_exit_2(tmp_path: Path, capsys) -> None:
+    code = main(["--sim", "--speed", "inf", "--quiet", "--profile", str(APP_DIR / "sim-ardupilot.yaml"),
+                 "--set", "sim.autopilot_params={MC_ROLL_P: 4.0}", "--out", str(tmp_path / "run")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "sim-ardupilot.yaml: sim.autopilot_params.MC_ROLL_P: not a parameter of the ardupilot model" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_unknown_autopilot_parameter_is_refused() -> None:
+    wrong = load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={MC_ROLL_P: 4.0}"])
+    with pytest.raises(ProfileError,
+                       match=r"x\.yaml: sim\.autopilot_params\.MC_ROLL_P: not a parameter of the ardupilot"):
+        check_app_profile(wrong, "x.yaml")
+    high = load_app_profile(APP_DIR / "sim-ardupilot.yaml", ["sim.autopilot_params={ATC_INPUT_TC: 5.0}"])
+    with pytest.raises(ProfileError, match=r"ATC_INPUT_TC: 5.0 out of range \(allowed: 0.0 .. 1.0\)"):
+        check_app_profile(high, "x.yaml")
+
+
+def _synthetic_log(path: Path) -> None:
+    """A flight with known figures: up 1.5 m, a hold at x = 1.5 with a 1 cm x offset and a
+    0.02 rad pitch, down at 0.5 m/s to the ground 0.1 m from the start."""
+    fields = ["t_s", "x", "y", "z", "x_sp", "y_sp", "z_sp", "roll", "pitch", "yaw", "roll_sp", "pitch_sp",
+              "yaw_sp", "thrust_n", "torque_x", "torque_y", "torque_z"]
+    with Recorder(path) as rec:
+        plat = rec.channel("/platform", fields)
+        truth = rec.channel("/sim/truth", ["t_s", "force_n", "x", "y", "z", "pitch"])
+        rec.event(0.0, "phase", "0: takeoff started")
+        dt = 0.01
+        t = 0.0
+        state = "up"
+        z = 0.0
+        x = 0.0
+        x_sp = 0.0
+        while t < 40.0:
+            if state == "up":
+                z = min(1.5, z + 0.5 * dt)
+                if z >= 1.5:
+                    state = "goto"
+                    rec.event(t, "phase", "0: takeoff done")
+                    rec.event(t, "phase", "1: goto started")
+                    t_goto = t
+            elif state == "goto":
+                x_sp = min(1.5, 0.5 * (t - t_goto))
+                x = x_sp + (0.01 if x_sp >= 1.5 else 0.0)
+                if t - t_goto >= 13.0:
+                    state = "land"
+                    rec.event(t, "phase", "1: goto done")
+                    rec.event(t, "phase", "2: land started")
+            elif state == "land":
+                z = max(0.0, z - 0.5 * dt)
+            holding = state == "goto" and x_sp >= 1.5
+            pitch = 0.02 if holding else 0.0
+            x_true = 0.1 if state == "land" else x  # returned, lands 0.1 m from the start
+            plat.append(t, x, 0.0, z, x_sp, 0.0, 1.5, 0.0, pitch, 0.0, 0.0, pitch, 0.0, 22.0, 0.0, 0.0, 0.0)
+            truth.append(t, 0.0, x_true, 0.0, z, pitch)
+            t += dt
+
+
+def test_flight_metrics_on_a_known_log(tmp_path: Path) -> None:
+    path = tmp_path / "flight.mcap"
+    _synthetic_log(path)
+    m = flight_metrics(path)
+    assert m.hold_rms_m == pytest.approx(0.01, rel=0.01)  # one sample of the ramp ends on the goal
+    assert m.hold_duration_s == pytest.approx(10.0, abs=0.05)
+    assert m.hold_pitch_sp_p2p_deg <= math.degrees(0.02) + 1e-9
+    assert m.max_tilt_deg == pytest.approx(math.degrees(0.02), rel=1e-6)
+    assert m.touchdown_m_s == pytest.approx(0.5, rel=0.05)
+    assert m.landed_distance_m == pytest.approx(0.1, abs=1e-6)
+    assert m.tilt_saturated_fraction == 0.0
+    assert 0.0 < m.pitch_rms_deg < math.degrees(0.02)
+
+
+def _hold_torque(hold_frame: str, pitch_rad: float) -> tuple[float, float, float]:
+    """Joint torques [N m] of the stowed hold with the arm along the body axis (q = 0)
+    while the body is pitched ``pitch_rad`` (as when it tilts to accelerate)."""
+    profile = load_app_profile(APP_DIR / "sim-ardupilot.yaml", [f"arm.hold_frame={hold_frame}"])
+    vc = build_vehicle_controller(profile, ControllerVariant(profile.app.controller))
+    pose = Pose((0.0, 0.0, 1.5), (0.0, 0.0, 0.0), (0.0, pitch_rad, 0.0), (0.0, 0.0, 0.0))
+    zero = (0.0, 0.0, 0.0)
+    return vc.arm_joint_step(0.001, pose, zero, zero, 0.0, zero, zero, zero).torque_nm
+
+
+def test_a_body_frame_hold_puts_no_tilt_torque_on_the_body() -> None:
+    """Held vertical in the world (level frame), the stowed arm answers a 0.05 rad tilt with
+    a joint-1 torque whose reaction tilts the body further; held along the body axis, the
+    torque does not depend on the tilt. The hover flights above against both autopilot
+    models limit-cycled in x without it (ArduCopter hold RMS 22.5 mm, pitch setpoint
+    5.1 deg peak to peak)."""
+    level = _hold_torque("level", 0.05)[0] - _hold_torque("level", 0.0)[0]
+    body = _hold_torque("body", 0.05)[0] - _hold_torque("body", 0.0)[0]
+    assert abs(level) > 0.05  # N m (10.6: the law pulls link 1 back to the true vertical)
+    assert body == pytest.approx(0.0, abs=1e-9)
+    assert load_app_profile(APP_DIR / "sim-wire.yaml").arm.hold_frame == "level"  # others unchanged
+    assert load_app_profile(APP_DIR / "sim-px4.yaml").arm.hold_frame == "body"
