@@ -42,6 +42,8 @@ due; with ``realtime=True`` ``start()`` also runs a task calling it against the 
 Faults: ``go_silent(duration_s)`` (send nothing), ``lose_link(duration_s)`` (send and
 receive nothing), ``stop_telemetry(duration_s)`` (no state messages), ``pilot_takeover(mode)``,
 ``battery_v`` (the voltage SYS_STATUS reports), ``drop_probability`` (outgoing),
+``lose_first_acks`` (the COMMAND_ACK of each command's first N attempts, by its
+``confirmation`` field, is lost on the way back: the command itself is carried out),
 ``send_raw(bytes)`` (garbage to every peer).
 """
 
@@ -254,6 +256,7 @@ class VehicleEmulator:
         signing_required: bool = False,
         fc_params: FlightControllerParams | None = None,
         drop_probability: float = 0.0,
+        lose_first_acks: int = 0,
         seed: int = 0,
         system_id: int = 1,
         component_id: int = 1,
@@ -282,6 +285,7 @@ class VehicleEmulator:
         self.heartbeat_period_s = 1.0 / heartbeat_hz
         self.hover_thrust_normalised = hover_thrust_normalised
         self.drop_probability = drop_probability
+        self.lose_first_acks = int(lose_first_acks)
         self._rng = random.Random(seed)
         self.system_id, self.component_id = system_id, component_id
         self._mav = _Codec(_Writer(self), srcSystem=system_id, srcComponent=component_id)
@@ -700,6 +704,9 @@ class VehicleEmulator:
         if t in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(m):
             self.commands_received[int(m.command)] = self.commands_received.get(int(m.command), 0) + 1
             result = self._command(m if t == "COMMAND_LONG" else _CommandIntAsLong(m))
+            if t == "COMMAND_LONG" and int(m.confirmation) < self.lose_first_acks:
+                self._count("acks_lost")
+                return
             self._mav.send(self._mav.command_ack_encode(
                 m.command, int(result), 0, 0, m.get_srcSystem(), m.get_srcComponent()))
         elif t == "SET_ATTITUDE_TARGET" and self._for_us(m):

@@ -675,14 +675,23 @@ def test_timesync_requests_are_answered_with_our_clock() -> None:
 
 
 def test_lossy_link_commands_still_succeed_with_retries() -> None:
+    # the loss is structural, not a race with the clock: once the link is up the emulator
+    # loses the COMMAND_ACK of every command's first attempt (it still carries the
+    # command out), so each command succeeds only through the driver's retry; the
+    # per-attempt timeout is generous (a loopback ACK takes well under a millisecond), so a
+    # loaded machine does not turn a late ACK into a failure
     async def main() -> None:
-        async with rig(emu_kw={"drop_probability": 0.2, "heartbeat_hz": 4.0, "seed": 3},
-                       command_timeout_s=0.15) as (emu, ap):
+        async with rig(emu_kw={"heartbeat_hz": 4.0}, command_timeout_s=0.5, command_retries=3) as (emu, ap):
             await wait_for(lambda: ap.status().link_ok and ap.latest_state() is not None, 3.0, "link")
+            emu.lose_first_acks = 1
             await ap.set_mode(FlightMode.HOLD)
             await ap.arm()
             await ap.disarm()
-            assert emu.stats["dropped"] > 20
-            assert ap.health().connected
+            assert emu.stats["acks_lost"] >= 3  # set_mode, arm, disarm (and any stream request)
+            # each sent at least twice: the first attempt and the retry that got the ACK
+            assert emu.commands_received[mavlink.MAV_CMD_DO_SET_MODE] >= 2
+            assert emu.commands_received[mavlink.MAV_CMD_COMPONENT_ARM_DISARM] >= 4
+            assert ap.health().error_counts.get("timeout", 0) >= 3  # the driver saw each loss
+            assert ap.status().armed is False and ap.health().connected
 
     run(main())
