@@ -1,7 +1,9 @@
 """The fault matrix end to end: every fault kind in simulation reaches its safe state in
-time, nothing raises, the log is intact (``companion scenario faults``, about 40 s on two
-processes). Plus one ``--fault`` flight through the command line and a signal during the
-safe sequence."""
+time, the force after the fault stays within the matrix mission's ``max_force_n``, nothing
+raises, the log is intact (``companion scenario faults``: the whole matrix is ``slow``,
+about 60 s on two processes; the default run flies the rows of the stale pose and the
+link loss, whose reactions fold the arm away from the wall). Plus one ``--fault`` flight
+through the command line and a signal during the safe sequence."""
 
 from __future__ import annotations
 
@@ -20,9 +22,29 @@ from companion.flightlog.recorder import read_log
 from companion.mission.phases import load_mission
 from companion.profiles.app_profile import load_app_profile
 from companion.runtime.app import App, AppOptions
-from companion.study.fault_matrix import MATRIX, _log_problems, run_row
+from companion.study.fault_matrix import (
+    FOLLOW_UP,
+    MATRIX,
+    MATRIX_MISSION,
+    _log_problems,
+    force_bound,
+    run_matrix,
+    run_row,
+)
 
-ROW_FIELDS = {"fault", "reaction", "time_to_safe_s", "deadline_s", "force_peak_n", "log_intact", "ok"}
+ROW_FIELDS = {"fault", "reaction", "time_to_safe_s", "deadline_s", "force_peak_n", "log_intact", "ok",
+              "force_bound_n", "force_bound_from", "force_checked_peak_n"}
+# the rows the default run flies: the reactions that fold the arm away from the wall at
+# once (a stale pose, then the link loss; the link lost outright)
+QUICK_ROWS = ("telemetry_loss", "link_loss")
+MISSION_MAX_FORCE_N = next(p.max_force_n for p in load_mission(MATRIX_MISSION).phases if p.type == "contact")
+
+
+@pytest.fixture(scope="module")
+def quick_rows(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict[str, Any]], Path]:
+    out = tmp_path_factory.mktemp("quick")
+    run_matrix(out, kinds=QUICK_ROWS)
+    return json.loads((out / "faults.json").read_text()), out
 
 
 @pytest.fixture(scope="module")
@@ -38,42 +60,90 @@ def matrix(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, str, list[dic
 Matrix = tuple[int, str, list[dict[str, Any]], Path]
 
 
+@pytest.mark.slow
 def test_the_matrix_command_prints_the_table_and_exits_0(matrix: Matrix) -> None:
     code, printed, rows, _ = matrix
     assert code == 0, printed
     header = printed.splitlines()[0].split()
     assert header[:2] == ["fault", "reaction"] and "deadline" in header and "ok" in header
+    assert "bound" in header
     assert f"{len(MATRIX)} of {len(MATRIX)} faults ok" in printed
+    assert f"max_force_n of the {MATRIX_MISSION} mission ({MISSION_MAX_FORCE_N:g} N)" in printed
     assert [r["fault"] for r in rows] == list(MATRIX)
 
 
-@pytest.mark.parametrize("kind", list(MATRIX))
-def test_every_fault_reaches_its_safe_state_in_time(
-    kind: str, matrix: Matrix
-) -> None:
-    _, _, rows, out = matrix
-    row = next(r for r in rows if r["fault"] == kind)
+def _check_row(row: dict[str, Any], out: Path) -> None:
+    kind = row["fault"]
     assert set(row) >= ROW_FIELDS
     assert row["ok"], row["problems"]
     assert row["detected"] == MATRIX[kind][1].value
     assert 0.0 <= row["time_to_safe_s"] <= row["deadline_s"]
     assert row["log_intact"] is True and row["force_peak_n"] > 0.0
+    # the force after the fault within the mission's contact limit (contact_force: from
+    # its deadline on, the excess force being the injected fault)
+    assert row["force_bound_n"] == MISSION_MAX_FORCE_N
+    assert row["force_bound_from"] == ("deadline" if kind == "contact_force" else "injection")
+    assert row["force_checked_peak_n"] <= row["force_bound_n"]
+    if kind != "contact_force":
+        assert row["force_checked_peak_n"] == row["force_peak_n"]
     summary = json.loads((out / kind / "summary.json").read_text())
     assert summary["faults_injected"][0]["kind"] == kind
     assert summary["reactions"][0]["fault"] == row["detected"]
     assert summary["aborted_reason"].startswith(row["detected"])
+    if kind in FOLLOW_UP:
+        assert FOLLOW_UP[kind].value in [r["fault"] for r in summary["reactions"][1:]]
 
 
-def test_the_matrix_reports_a_missed_deadline_and_a_broken_log(matrix: Matrix, tmp_path: Path) -> None:
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", list(MATRIX))
+def test_every_fault_reaches_its_safe_state_in_time(kind: str, matrix: Matrix) -> None:
+    _, _, rows, out = matrix
+    _check_row(next(r for r in rows if r["fault"] == kind), out)
+
+
+@pytest.mark.parametrize("kind", QUICK_ROWS)
+def test_the_arm_folds_off_the_wall_within_the_force_bound(
+    kind: str, quick_rows: tuple[list[dict[str, Any]], Path]
+) -> None:
+    rows, out = quick_rows
+    row = next(r for r in rows if r["fault"] == kind)
+    _check_row(row, out)
+    assert row["force_peak_n"] < 3.5  # 3 N held: no rebound into the wall on the way out
+    events = read_log(out / kind / "flight.mcap")["/events"]
+    assert any("quick retract" in str(t) and "mm back first" in str(t) for t in events["text"])
+
+
+def test_the_force_bound_is_the_missions_contact_limit() -> None:
+    mission = load_mission(MATRIX_MISSION)
+    assert force_bound("link_loss", mission) == (MISSION_MAX_FORCE_N, "injection")
+    assert force_bound("contact_force", mission) == (MISSION_MAX_FORCE_N, "deadline")
+    with pytest.raises(ValueError, match="no contact phase"):
+        force_bound("link_loss", load_mission("paper").model_copy(
+            update={"phases": [p for p in load_mission("paper").phases if p.type != "contact"]}))
+
+
+def test_a_force_above_the_bound_after_the_fault_fails_the_row(tmp_path: Path) -> None:
+    # the quick retract as it was before the tool went straight back first (a plain
+    # joint-space fold: the tool starts along the wall and the body pitches it back in)
+    row = run_row("link_loss", tmp_path / "plain", ["safety.retract_clear_m=0.001"])
+    assert row.time_to_safe_s is not None and row.log_intact
+    assert row.force_checked_peak_n > MISSION_MAX_FORCE_N
+    assert not row.ok and f"above {MISSION_MAX_FORCE_N:g} N (the contact phase's max_force_n" in row.problems
+
+
+def test_the_matrix_reports_a_missed_deadline_and_a_broken_log(
+    quick_rows: tuple[list[dict[str, Any]], Path], tmp_path: Path
+) -> None:
     row = run_row("contact_force", tmp_path / "tight",
                   ["safety.force_to_zero_s=0.003", "safety.force_ramp_s=0.003"])
     assert not row.ok and "deadline 5.0 ms" in row.problems and row.log_intact
-    out = matrix[3]
-    reaction_t = json.loads((out / "force_nan" / "summary.json").read_text())["reactions"][0]["t_s"]
+    assert row.force_bound_from == "deadline" and row.force_peak_n > MISSION_MAX_FORCE_N
+    out = quick_rows[1]
+    reaction_t = json.loads((out / "link_loss" / "summary.json").read_text())["reactions"][0]["t_s"]
     cut = tmp_path / "cut.mcap"
-    data = (out / "force_nan" / "flight.mcap").read_bytes()
+    data = (out / "link_loss" / "flight.mcap").read_bytes()
     cut.write_bytes(data[: len(data) // 3])  # a writer killed early in the flight
-    problems = _log_problems(cut, {"log_health": {}}, reaction_t, "force_nan")
+    problems = _log_problems(cut, {"log_health": {}}, reaction_t, "link_loss")
     assert "log: no summary section (not closed cleanly)" in problems
     assert "log: no arm records after the reaction" in problems
 

@@ -44,3 +44,27 @@ class QuinticSegment:
         delta = [e - s for s, e in zip(self.start, self.end, strict=True)]
         pos = tuple(s + b * d for s, d in zip(self.start, delta, strict=True))
         return pos, tuple(bd * d for d in delta), tuple(bdd * d for d in delta)
+
+
+
+@dataclass(frozen=True, slots=True)
+class ViaSegment(QuinticSegment):
+    """From ``start`` towards ``via`` over ``via_s`` (a quintic), and from ``fold_t0_s``
+    after ``t0`` a second quintic adds ``end - via`` by ``t0 + duration``: the sum starts
+    and ends at rest and does not stop at ``via`` when the two overlap (``fold_t0_s <
+    via_s``). ``end``, ``t0`` and ``duration`` are those of the whole path."""
+
+    via: tuple[float, ...] = ()
+    via_s: float = 0.0
+    fold_t0_s: float = 0.0
+
+    def sample(self, t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+        """Position, velocity and acceleration at time ``t`` [s] (units of start/end)."""
+        a, ad, add = quintic_blend(t, self.t0, self.via_s)
+        b, bd, bdd = quintic_blend(t, self.t0 + self.fold_t0_s, self.duration - self.fold_t0_s)
+        first = [v - s for s, v in zip(self.start, self.via, strict=True)]
+        second = [e - v for v, e in zip(self.via, self.end, strict=True)]
+        pos = tuple(s + a * d1 + b * d2 for s, d1, d2 in zip(self.start, first, second, strict=True))
+        vel = tuple(ad * d1 + bd * d2 for d1, d2 in zip(first, second, strict=True))
+        acc = tuple(add * d1 + bdd * d2 for d1, d2 in zip(first, second, strict=True))
+        return pos, vel, acc

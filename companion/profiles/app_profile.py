@@ -223,6 +223,16 @@ class SafetyCfg(Strict):
     force_stale_s: float = _f(0.010, unit="s", gt=0.0, le=1.0, doc="no new force sample for this long")
     force_jump_n: float = _f(10.0, unit="N", gt=0.0, le=500.0, doc="largest plausible change between samples")
     telemetry_timeout_s: float = _f(0.1, unit="s", gt=0.0, le=5.0, doc="no new vehicle state for this long")
+    contact_pose_stale_s: float = _f(
+        0.01, unit="s", gt=0.0, le=1.0,
+        doc="pressing on the wall and no new vehicle state for this long (well below telemetry_timeout_s): "
+            "the force off and the arm folded before the link loss is declared (pose_stale)")
+    retract_clear_m: float = _f(
+        0.08, unit="m", gt=0.0, le=0.3,
+        doc="a quick retract from the wall first moves the tool this far back in the arm's frame")
+    retract_clear_s: float = _f(
+        0.06, unit="s", gt=0.005, le=1.0,
+        doc="over this; the fold to the stowed posture starts halfway through it")
     link_loss_action_after_s: float = _f(2.0, unit="s", ge=0.0, le=60.0,
                                          doc="link lost this long: hold or land through the autopilot")
     servo_silent_s: float = _f(0.02, unit="s", gt=0.0, le=1.0, doc="a joint not answering for this long")

@@ -165,6 +165,7 @@ class App:
             self.watchdog,
             true_force_n=None if world is None else (lambda: world.plant.contact_force_n),
             controller_nan=None if self.injector is None else self.injector.controller_nan,
+            joint_limits_rad=(profile.vehicle.arm.joint_min_rad, profile.vehicle.arm.joint_max_rad),
         )
         self.platform = PlatformLoop(self.control, d.autopilot, self.runner.setpoints, exchange, rotors,
                                      profile.platform.rate_hz, self.ch_platform, self.watchdog)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.control.state_predictor import SampleAge
-from companion.control.trajectory import QuinticSegment
+from companion.control.trajectory import QuinticSegment, ViaSegment
 from companion.control.vehicle_controller import Pose, VehicleController
 from companion.drivers.base import (
     Autopilot,
@@ -142,6 +142,7 @@ class ArmLoop:
         watchdog: LoopWatchdog,
         true_force_n: Callable[[], float] | None = None,
         controller_nan: Callable[[], bool] | None = None,
+        joint_limits_rad: tuple[Triple, Triple] | None = None,
     ) -> None:
         self.devices = devices
         self.control = control
@@ -158,6 +159,7 @@ class ArmLoop:
         self.watchdog = watchdog
         self.true_force_n = true_force_n  # the simulated world's contact force [N], for the statistics
         self.controller_nan = controller_nan  # fault injection: the law's output replaced by NaN
+        self.joint_limits_rad = joint_limits_rad  # (min, max) [rad], for the quick retract's via posture
         self.torque_guard = TorqueGuard(supervisor, safety.controller_fault_hold_s)
         self.stats: LoopStats | None = None  # this loop's timing, for the overrun rule
         self.force_stats = ForceStats()
@@ -168,6 +170,7 @@ class ArmLoop:
         self._attitude_age = SampleAge()
         self._position_age = SampleAge()
         self._quick_retract_at = math.inf  # when a quick retract starts [s]
+        self._quick_retracting = False  # a quick retract's path is the arm's setpoint
         self._overruns_seen = 0
         self._missed_in_a_row = 0  # arm periods missed by consecutive overrunning ticks
         self._frozen_joints: dict[int, float] = {}  # failed joint -> its last reading [rad]
@@ -306,6 +309,7 @@ class ArmLoop:
             force_seq=None if fs is None else fs.seq,
             force_n=math.nan if fs is None else fs.force_n[0],
             arm_active=sp.arm_mode is not ArmMode.OFF,
+            pressing=sp.arm_mode is ArmMode.CONTACT and not sp.contact.releasing,
             joint_reply_age_s=inputs.joint_reply_age_s,
             joint_error_code=js.error_code,
             joint_temperature_c=js.temperature_c,
@@ -325,6 +329,9 @@ class ArmLoop:
 
         Pressing: the commanded force to zero over safety.force_ramp_s and the tool pulled
         safety.backoff_m off the wall (in task space, so the body's motion is taken out).
+        When the platform is no longer the companion's, or the pose is stale
+        (``Reaction.retract_at_once``), the arm folds away right after the ramp instead
+        (:meth:`_quick_retract`), from a later reaction too.
         Moving in joint space outside the safe sequence: stop where it is. A failed joint's
         reading is no longer used: the law holds its last value, so the other joints do not
         chase the joint as it goes limp (it sheds the force under gravity).
@@ -346,28 +353,65 @@ class ArmLoop:
         if reaction.stop_platform:
             sp.platform_active = False
         c = sp.contact
-        if sp.arm_mode is ArmMode.CONTACT and math.isnan(c.backoff_t0):
-            c.start_safety_release(t, cfg.force_ramp_s, cfg.backoff_m, cfg.backoff_s)
-            if reaction.stop_platform:
-                # the platform is not ours any more (and after a link loss its pose is
-                # stale): nothing keeps the body off the wall, so the arm folds away in
-                # joint space right after the ramp
-                c.backoff_s = cfg.force_ramp_s
-                self._quick_retract_at = t + cfg.force_ramp_s
-        elif sp.arm_mode is ArmMode.JOINT and not self.runner.in_safe_sequence:
+        if sp.arm_mode is ArmMode.CONTACT:
+            if math.isnan(c.backoff_t0):
+                c.start_safety_release(t, cfg.force_ramp_s, cfg.backoff_m, cfg.backoff_s)
+            if reaction.retract_at_once and math.isinf(self._quick_retract_at):
+                # the platform is not ours any more, or its pose is stale: nothing keeps
+                # the body off the wall (the autopilot's hold or failsafe levels it, the
+                # arm's own motion pitches it) and a task-space back-off computed from a
+                # stale pose follows a body that is not there, so the arm folds away in
+                # its own frame right after the ramp
+                c.backoff_s = min(c.backoff_s, max(0.0, t + cfg.force_ramp_s - c.backoff_t0))
+                self._quick_retract_at = max(t, c.release_t0 + cfg.force_ramp_s)
+        elif sp.arm_mode is ArmMode.JOINT and not self.runner.in_safe_sequence and not self._quick_retracting:
             q = self.runner.obs.q_level
             sp.arm_path = QuinticSegment(t, 0.0, q, q)
         self.runner.fault(reaction)
 
     def _quick_retract(self, t: float) -> None:
-        """Retract to the stowed posture over safety.quick_retract_s, from the arm loop."""
+        """Retract to the stowed posture over safety.quick_retract_s, from the arm loop.
+
+        From the wall the tool first goes straight back, ``safety.retract_clear_m`` in the
+        arm's level frame within ``safety.retract_clear_s``, and the fold to the stowed
+        posture starts halfway through that (one joint path, never at rest on the way): a
+        plain joint-space path starts along the wall (the tool is horizontal, so the
+        wrist moves it down, not back), and the body, which nobody holds off the wall,
+        pitches it back in (measured: 5.4-10.4 N after the 3 N hold on the fault matrix's
+        flight with the plain path, the contact limit 5 N). Without a via posture within
+        reach and the joint limits: the plain path.
+        """
         self._quick_retract_at = math.inf
         sp = self.runner.setpoints
         if sp.arm_mode is ArmMode.OFF:
             return
         q = self.runner.obs.q_level
-        duration = self.safety.quick_retract_s
-        sp.arm_path = QuinticSegment(t, duration, q, self.stow)
+        cfg = self.safety
+        duration = cfg.quick_retract_s
+        via = self._clear_of_wall(q) if sp.arm_mode is ArmMode.CONTACT else None
+        if via is None:
+            sp.arm_path = QuinticSegment(t, duration, q, self.stow)
+            what = ""
+        else:
+            clear_s = min(cfg.retract_clear_s, duration)
+            sp.arm_path = ViaSegment(t, duration, q, self.stow, via, clear_s, 0.5 * clear_s)
+            what = f", the tool {cfg.retract_clear_m * 1e3:.0f} mm back first"
         sp.arm_mode = ArmMode.JOINT
         sp.contact.end()
-        self.event("reaction", f"quick retract over {duration:g} s")
+        self._quick_retracting = True
+        self.event("reaction", f"quick retract over {duration:g} s{what}")
+
+    def _clear_of_wall(self, q: Triple) -> Triple | None:
+        """The level-frame joints [rad] with the tool ``safety.retract_clear_m`` straight
+        back (-x) from where ``q`` has it, the same height and tool angle (None: out of
+        reach or outside the joint limits)."""
+        kin = self.control.arm.kinematics
+        x, z, phi = kin.forward(q)
+        try:
+            via = kin.inverse(x - self.safety.retract_clear_m, z, phi, 1.0 if q[1] >= 0.0 else -1.0)
+        except ValueError:
+            return None
+        limits = self.joint_limits_rad
+        if limits is not None and not all(lo <= v <= hi for v, lo, hi in zip(via, *limits, strict=True)):
+            return None
+        return via

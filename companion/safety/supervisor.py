@@ -12,6 +12,11 @@ Rules (thresholds from ``safety:`` in the app profile, :class:`SafetyCfg`):
   for ``telemetry_timeout_s`` (or a non-finite one) -> force to zero, the arm folded;
   no more platform setpoints, the autopilot asked to hold, and after
   ``link_loss_action_after_s`` to hold or land (as configured);
+* ``pose_stale``: pressing on the wall (``HealthSample.pressing``) and no new vehicle
+  state for ``contact_pose_stale_s``, much shorter than ``telemetry_timeout_s``: the arm
+  works from a pose that no longer moves while the body does (the autopilot's hold or
+  failsafe levels it), so the force goes to zero and the arm folds away in its own frame
+  at once, before the link loss is declared; the platform is still flown until then;
 * ``pilot_takeover``: armed, the companion flying the platform, and the autopilot leaves
   offboard after having been in it -> force to zero, the arm folded; never command the
   platform again. The same, whatever the companion is doing, when the autopilot reports
@@ -92,6 +97,7 @@ class Fault(enum.Enum):
     FORCE_IMPLAUSIBLE = "force_implausible"
     TELEMETRY_IMPLAUSIBLE = "telemetry_implausible"
     UNEXPECTED_DISARM = "unexpected_disarm"
+    POSE_STALE = "pose_stale"
 
 
 HANDED_OVER = frozenset({"link_loss", "pilot_takeover", "servo", "loop_overrun", "telemetry_implausible",
@@ -131,6 +137,13 @@ class Reaction:
     platform_after_s: float = 0.0
     all_joints_off: bool = False
 
+    @property
+    def retract_at_once(self) -> bool:
+        """In contact, the arm folds away right after the force ramp, without the task-space
+        back-off: the platform is no longer the companion's (nothing keeps the body off the
+        wall) or the pose the back-off would be computed from is stale."""
+        return self.stop_platform or self.fault is Fault.POSE_STALE
+
     def describe(self) -> str:
         """The reaction in words, e.g. 'force to zero, retract; then land'."""
         arm = (
@@ -169,7 +182,8 @@ class HealthSample:
 
     Sequence numbers are the devices' own (``None`` before the first sample); ages are on
     each device's clock. ``commanding_platform``: the companion sends platform setpoints.
-    ``arm_active``: the servos are in torque mode under the arm loop.
+    ``arm_active``: the servos are in torque mode under the arm loop. ``pressing``: the
+    arm is in a contact (the guarded move or the force profile) and not releasing it.
     ``arm_missed_periods``: arm periods missed by the latest run of overrunning ticks.
     ``joint_implausible`` / ``force_implausible``: the joints' / force sensor's
     ``DeviceHealth.implausible`` (samples the driver did not believe so far, cumulative).
@@ -204,6 +218,7 @@ class HealthSample:
     commanded_armed: bool | None = None
     commanded_modes: frozenset[FlightMode] | None = None
     commanded_seq: int | None = None
+    pressing: bool = False
 
 
 @dataclass
@@ -319,6 +334,11 @@ class SafetySupervisor:
                 h.t_s, Fault.LINK_LOSS,
                 f"no vehicle telemetry for {h.t_s - s.telemetry_t:.3f} s "
                 f"(limit {cfg.telemetry_timeout_s:g} s)"))
+        elif s.telemetry_seq is not None and h.pressing and h.t_s - s.telemetry_t > cfg.contact_pose_stale_s:
+            out.append(self._new(
+                h.t_s, Fault.POSE_STALE,
+                f"pressing on a pose {(h.t_s - s.telemetry_t) * 1e3:.1f} ms old "
+                f"(limit {cfg.contact_pose_stale_s * 1e3:g} ms)"))
         return out
 
     def _takeover(self, h: HealthSample) -> Reaction | None:

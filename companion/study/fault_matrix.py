@@ -4,7 +4,8 @@
 in-process, as fast as the machine allows, once per fault kind, with the fault starting
 1.5 s into the contact phase (in the hold), and checks each flight:
 
-* the supervisor reported the fault the kind should provoke, the app raised nothing;
+* the supervisor reported the fault the kind should provoke (``telemetry_loss``:
+  ``pose_stale`` while pressing, then ``link_loss``), the app raised nothing;
 * the safe state was reached within the deadline, and held to the end of the flight;
   the vehicle stayed below ``MAX_TILT_RAD`` of roll and pitch.
   Safe: no force commanded, the true contact force below ``SAFE_FORCE_N``, the tool
@@ -16,6 +17,13 @@ in-process, as fast as the machine allows, once per fault kind, with the fault s
   sensor's delay for the contact limits) plus ``safety.force_to_zero_s``, or where the
   platform is no longer the companion's (link loss, pilot takeover) plus
   ``safety.quick_retract_s``: the arm folded, because nothing keeps the body off the wall;
+* the force stays within its bound after the fault: the true contact force, from the
+  injection to the end of the flight, never above the contact phase's ``max_force_n``
+  of the matrix mission (``config/missions/fault-matrix.yaml``: 5 N). For
+  ``contact_force`` the force above that limit is the injected fault itself (the wall
+  surges into the tool): there the bound holds from the row's deadline on, so the force
+  may not come back once the reaction has taken it off. The bound and where it starts
+  are in each row (``force_bound_n``, ``force_bound_from``);
 * the flight log is intact: complete, no write errors or dropped records, the fault and
   the reaction among its events and arm records after the fault.
 
@@ -43,7 +51,7 @@ from typing import Any
 from mcap.reader import make_reader
 
 from companion.flightlog.recorder import read_log
-from companion.mission.phases import Mission, load_mission
+from companion.mission.phases import ContactPhase, Mission, load_mission
 from companion.mission.runner import ArmMode
 from companion.profiles.app_profile import AppProfile, load_app_profile
 from companion.profiles.profile import ProfileError
@@ -59,7 +67,8 @@ MAX_TILT_RAD = 0.6  # the vehicle must stay below this roll and pitch after the 
 # the fault entry of each row (beyond kind and start) and the fault it must provoke
 MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     "link_loss": ({"duration_s": 2.5}, Fault.LINK_LOSS),
-    "telemetry_loss": ({"duration_s": 1.0}, Fault.LINK_LOSS),
+    # pressing on a stale pose first (the force off, the arm folding), then the link loss
+    "telemetry_loss": ({"duration_s": 1.0}, Fault.POSE_STALE),
     "pilot_takeover": ({}, Fault.PILOT_TAKEOVER),
     "contact_force": ({}, Fault.CONTACT_FORCE),
     "penetration": ({}, Fault.PENETRATION),
@@ -74,6 +83,13 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     "battery_low": ({}, Fault.BATTERY_LOW),
     "geofence": ({}, Fault.GEOFENCE),
 }
+# a later reaction the row must also show (the full reaction after an early one)
+FOLLOW_UP: dict[str, Fault] = {"telemetry_loss": Fault.LINK_LOSS}
+
+
+def _handed_over(kind: str) -> bool:
+    """The row's faults include one after which the platform is no longer the companion's."""
+    return any(f.value in HANDED_OVER for f in (MATRIX[kind][1], FOLLOW_UP.get(kind)) if f is not None)
 
 
 @dataclass
@@ -84,12 +100,15 @@ class MatrixRow:
     reaction: str
     time_to_safe_s: float | None
     deadline_s: float
-    force_peak_n: float
+    force_peak_n: float  # true contact force, peak from the injection on
     log_intact: bool
     ok: bool
     detected: str = ""
     onset_s: float | None = None
     problems: str = ""
+    force_bound_n: float = math.inf  # the contact phase's max_force_n
+    force_bound_from: str = "injection"  # or "deadline" (contact_force)
+    force_checked_peak_n: float = 0.0  # peak over the window the bound applies to
 
 
 def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
@@ -98,7 +117,7 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
     period = 1.0 / profile.arm.rate_hz
     force_delay = profile.sensors.force_delay_s if profile.sensors.enabled else 0.0
     extra = {
-        "telemetry_loss": s.telemetry_timeout_s,
+        "telemetry_loss": s.contact_pose_stale_s,
         "contact_force": force_delay,
         "force_stale": s.force_stale_s,
         "servo_silent": s.servo_silent_s,
@@ -119,12 +138,22 @@ def _overrun_detection_periods(streak: int, factor: int, lasting_periods: float)
     return done + (factor - 1 if done < lasting_periods else 0)
 
 
+def force_bound(kind: str, mission: Mission) -> tuple[float, str]:
+    """The bound [N] of the true contact force after the fault and where it starts to
+    apply: the matrix mission's contact limit ``max_force_n``, from the injection; for
+    ``contact_force``, whose fault is that force, from the row's deadline."""
+    limits = [p.max_force_n for p in mission.phases if isinstance(p, ContactPhase)]
+    if not limits:
+        raise ValueError(f"mission {mission.name!r} has no contact phase: no force bound")
+    return min(limits), "deadline" if kind == "contact_force" else "injection"
+
+
 def reaction_bound_s(kind: str, profile: AppProfile) -> float:
     """How long after detection the reaction must have reached the safe state [s]: the
     force off within ``safety.force_to_zero_s``; where the platform is handed over
     (``companion.safety.supervisor.HANDED_OVER``) the arm folded within ``safety.quick_retract_s``,
     since the companion no longer keeps the body itself off the wall."""
-    if MATRIX[kind][1].value in HANDED_OVER:
+    if _handed_over(kind):
         return max(profile.safety.force_to_zero_s, profile.safety.quick_retract_s)
     return profile.safety.force_to_zero_s
 
@@ -132,9 +161,13 @@ def reaction_bound_s(kind: str, profile: AppProfile) -> float:
 class _Probe:
     """Watches one flight every physics step: the onset, the safe state, the force peak."""
 
-    def __init__(self, kind: str, spec: Any) -> None:
+    def __init__(self, kind: str, spec: Any, deadline_s: float = math.inf,
+                 bound_from: str = "injection") -> None:
         self.kind = kind
         self.spec = spec
+        self.deadline_s = deadline_s
+        self.bound_from = bound_from
+        self.checked_peak_n = 0.0  # force peak over the window the force bound applies to
         self.joint: int | None = getattr(spec, "joint", None)
         self.injected_t = math.nan
         self.onset_t = math.nan
@@ -156,6 +189,10 @@ class _Probe:
             self.injected_t = t
         plant = world.plant
         self.force_peak_n = max(self.force_peak_n, plant.contact_force_n)
+        if self.bound_from == "injection" or (
+            not math.isnan(self.onset_t) and t >= self.onset_t + self.deadline_s - 1e-9
+        ):
+            self.checked_peak_n = max(self.checked_peak_n, plant.contact_force_n)
         att = plant.attitude_rad
         self.tilt_peak_rad = max(self.tilt_peak_rad, abs(float(att[0])), abs(float(att[1])))
         if math.isnan(self.onset_t) and (self._condition(app) or app.runner.reactions):
@@ -194,7 +231,7 @@ class _Probe:
             return False
         if self.joint is not None and world.applied_joint_torque_nm[self.joint] != 0.0:
             return False
-        return not (MATRIX[self.kind][1].value in HANDED_OVER and sp.platform_active)
+        return not (_handed_over(self.kind) and sp.platform_active)
 
 
 def _log_problems(path: Path, summary: dict[str, Any], reaction_t: float | None, kind: str) -> list[str]:
@@ -239,11 +276,12 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     mission: Mission = load_mission(MATRIX_MISSION, profile)
     spec = profile.faults[0]
     deadline = detection_bound_s(kind, profile, spec) + reaction_bound_s(kind, profile)
+    bound_n, bound_from = force_bound(kind, mission)
     out_dir.mkdir(parents=True, exist_ok=True)
     loop = new_event_loop()
     problems: list[str] = []
     summary: dict[str, Any] = {}
-    probe = _Probe(kind, spec)
+    probe = _Probe(kind, spec, deadline, bound_from)
     try:
         app = App(profile, mission, AppOptions(speed=math.inf, out_dir=out_dir, status=False))
         app.after_physics_tick.append(lambda t: probe.sample(app, t))
@@ -258,6 +296,10 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     reaction = f"{first['fault']}: {first['reaction']}" if first else "none"
     if detected != expected.value:
         problems.append(f"expected the supervisor to report {expected.value}, got {detected or 'nothing'}")
+    follow_up = FOLLOW_UP.get(kind)
+    if follow_up is not None and follow_up.value not in [r["fault"] for r in reactions[1:]]:
+        problems.append(f"expected {follow_up.value} after {expected.value}, got "
+                        f"{', '.join(r['fault'] for r in reactions[1:]) or 'nothing'}")
     time_to_safe = None
     if math.isnan(probe.onset_t):
         problems.append("the fault never reached its limit")
@@ -267,6 +309,9 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
         time_to_safe = probe.safe_since - probe.onset_t
         if time_to_safe > deadline + 1e-9:
             problems.append(f"safe after {time_to_safe * 1e3:.1f} ms, deadline {deadline * 1e3:.1f} ms")
+    if probe.checked_peak_n > bound_n:
+        problems.append(f"force {probe.checked_peak_n:.2f} N after the fault, above {bound_n:g} N "
+                        f"(the contact phase's max_force_n, from the {bound_from})")
     if probe.tilt_peak_rad > MAX_TILT_RAD:
         problems.append(f"the vehicle tilted to {probe.tilt_peak_rad:.2f} rad after the fault")
     found = _log_problems(out_dir / "flight.mcap", summary, first["t_s"] if first else None, kind) \
@@ -284,23 +329,39 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
         detected=detected,
         onset_s=None if math.isnan(probe.onset_t) else probe.onset_t,
         problems="; ".join(problems),
+        force_bound_n=bound_n,
+        force_bound_from=bound_from,
+        force_checked_peak_n=probe.checked_peak_n,
     )
 
 
 def format_table(rows: Sequence[MatrixRow]) -> str:
-    """The matrix as a fixed-width text table."""
+    """The matrix as a fixed-width text table: ``force peak`` is the true contact force's
+    peak over the window its bound applies to (``*``: from the deadline), ``bound`` the
+    contact phase's ``max_force_n``."""
     width = max(len(r.reaction) for r in rows)
     head = (f"{'fault':24s} {'reaction':{width}s} {'safe after':>10s} {'deadline':>9s} "
-            f"{'force peak':>10s} {'log':>6s}  ok")
+            f"{'force peak':>11s} {'bound':>6s} {'log':>6s}  ok")
     lines = [head, "-" * len(head)]
     for r in rows:
         safe = "never" if r.time_to_safe_s is None else f"{r.time_to_safe_s * 1e3:.1f} ms"
+        mark = "*" if r.force_bound_from == "deadline" else " "
         lines.append(
             f"{r.fault:24s} {r.reaction:{width}s} {safe:>10s} {r.deadline_s * 1e3:>6.1f} ms "
-            f"{r.force_peak_n:>8.2f} N {'intact' if r.log_intact else 'BAD':>6s}  {'ok' if r.ok else 'FAIL'}"
+            f"{r.force_checked_peak_n:>8.2f} N{mark} {r.force_bound_n:>4.1f} N "
+            f"{'intact' if r.log_intact else 'BAD':>6s}  {'ok' if r.ok else 'FAIL'}"
         )
         if r.problems:
             lines.append(f"{'':24s} -> {r.problems}")
+    bounds = sorted({r.force_bound_n for r in rows})
+    lines.append(
+        f"force peak: the true contact force after the injection; bound: the contact phase's "
+        f"max_force_n of the {MATRIX_MISSION} mission ({', '.join(f'{b:g}' for b in bounds)} N)")
+    starred = [r for r in rows if r.force_bound_from == "deadline"]
+    if starred:
+        lines.append("* from the deadline on (the force above the limit is the fault itself; "
+                     + ", ".join(f"{r.fault} peak {r.force_peak_n:.2f} N from the injection" for r in starred)
+                     + ")")
     return "\n".join(lines)
 
 
