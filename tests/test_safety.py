@@ -81,6 +81,37 @@ def test_link_loss_from_stale_telemetry_after_the_timeout() -> None:
     assert "no vehicle telemetry for 0.021 s" in reactions[0].reason
 
 
+def test_pressing_on_a_stale_pose_reacts_before_the_link_loss() -> None:
+    sup = supervisor(telemetry_timeout_s=0.02, contact_pose_stale_s=0.005)
+    # not pressing (flying, or releasing): a pose held 10 ms is no fault yet
+    assert run(sup, [healthy(0.001 * i, telemetry_seq=5) for i in range(5, 16)]) == []
+    sup = supervisor(telemetry_timeout_s=0.02, contact_pose_stale_s=0.005)
+    pressing = [healthy(0.001 * i, telemetry_seq=5, pressing=True) for i in range(5, 11)]  # 5 ms held
+    assert run(sup, pressing) == []
+    (stale,) = run(sup, [healthy(0.0111, telemetry_seq=5, pressing=True)])
+    assert stale.fault is Fault.POSE_STALE and stale.retract_at_once and not stale.stop_platform
+    assert stale.platform is PlatformAction.LAND  # on_stop
+    assert "pressing on a pose 6.1 ms old (limit 5 ms)" in stale.reason
+    # reported once; the link loss still follows at the telemetry timeout
+    assert run(sup, [healthy(0.001 * i, telemetry_seq=5, pressing=True) for i in range(12, 26)]) == []
+    (lost,) = run(sup, [healthy(0.0251, telemetry_seq=5, pressing=True)])
+    assert lost.fault is Fault.LINK_LOSS and lost.stop_platform and lost.retract_at_once
+
+
+def test_a_fresh_pose_while_pressing_is_no_fault() -> None:
+    sup = supervisor(contact_pose_stale_s=0.002)
+    assert run(sup, [healthy(0.001 * i, pressing=True) for i in range(500)]) == []
+    # a pose held for just under the limit, then a new one: the clock starts again
+    held = [healthy(0.001 * i, telemetry_seq=7, pressing=True) for i in range(7, 9)]
+    assert run(sup, [*held, healthy(0.009, telemetry_seq=9, pressing=True)]) == []
+
+
+def test_only_a_hand_over_or_a_stale_pose_retracts_at_once() -> None:
+    for fault in Fault:
+        r = Reaction(0.0, fault, "", PlatformAction.HOLD, stop_platform=fault.value in HANDED_OVER)
+        assert r.retract_at_once == (fault.value in HANDED_OVER or fault is Fault.POSE_STALE)
+
+
 def test_non_finite_telemetry_is_a_link_loss_not_a_geofence() -> None:
     reactions = run(supervisor(), [healthy(0.0, position_m=(math.nan, 0.0, 1.0))])
     assert [r.fault for r in reactions] == [Fault.LINK_LOSS]
