@@ -123,12 +123,16 @@ def test_the_force_bound_is_the_missions_contact_limit() -> None:
 
 
 def test_a_force_above_the_bound_after_the_fault_fails_the_row(tmp_path: Path) -> None:
-    # the quick retract as it was before the tool went straight back first (a plain
-    # joint-space fold: the tool starts along the wall and the body pitches it back in)
-    row = run_row("link_loss", tmp_path / "plain", ["safety.retract_clear_m=0.001"])
-    assert row.time_to_safe_s is not None and row.log_intact
+    # about the quick retract as it was before the tool went straight back first (a plain
+    # joint-space fold from 5 ms after the fault: the tool starts along the wall and the
+    # body pitches it back in; measured 7.2 N): in time and intact, so only the force rule fails it
+    row = run_row("link_loss", tmp_path / "plain",
+                  ["safety.retract_clear_m=0.001", "safety.retract_clear_s=0.01"])
+    assert row.time_to_safe_s is not None and row.time_to_safe_s <= row.deadline_s and row.log_intact
     assert row.force_checked_peak_n > MISSION_MAX_FORCE_N
-    assert not row.ok and f"above {MISSION_MAX_FORCE_N:g} N (the contact phase's max_force_n" in row.problems
+    assert not row.ok and row.problems.startswith(
+        f"force {row.force_checked_peak_n:.2f} N after the fault, "
+        f"above {MISSION_MAX_FORCE_N:g} N (the contact phase's max_force_n")
 
 
 def test_the_matrix_reports_a_missed_deadline_and_a_broken_log(
