@@ -43,7 +43,10 @@ MISSION_MAX_FORCE_N = next(p.max_force_n for p in load_mission(MATRIX_MISSION).p
 @pytest.fixture(scope="module")
 def quick_rows(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict[str, Any]], Path]:
     out = tmp_path_factory.mktemp("quick")
-    run_matrix(out, kinds=QUICK_ROWS)
+    # in child processes, as the whole matrix runs: a flight in the test process would
+    # raise its peak RSS, which Linux reports as the peak of every child it starts later
+    # (test_hostile_files.py measures its children's ru_maxrss)
+    run_matrix(out, kinds=QUICK_ROWS, jobs=2)
     return json.loads((out / "faults.json").read_text()), out
 
 
@@ -126,8 +129,8 @@ def test_a_force_above_the_bound_after_the_fault_fails_the_row(tmp_path: Path) -
     # about the quick retract as it was before the tool went straight back first (a plain
     # joint-space fold from 5 ms after the fault: the tool starts along the wall and the
     # body pitches it back in; measured 7.2 N): in time and intact, so only the force rule fails it
-    row = run_row("link_loss", tmp_path / "plain",
-                  ["safety.retract_clear_m=0.001", "safety.retract_clear_s=0.01"])
+    (row,) = run_matrix(tmp_path / "plain", ["safety.retract_clear_m=0.001", "safety.retract_clear_s=0.01"],
+                        kinds=["link_loss"], jobs=2)  # one child process (see quick_rows)
     assert row.time_to_safe_s is not None and row.time_to_safe_s <= row.deadline_s and row.log_intact
     assert row.force_checked_peak_n > MISSION_MAX_FORCE_N
     assert not row.ok and row.problems.startswith(
