@@ -223,6 +223,17 @@ class SafetyCfg(Strict):
     force_stale_s: float = _f(0.010, unit="s", gt=0.0, le=1.0, doc="no new force sample for this long")
     force_jump_n: float = _f(10.0, unit="N", gt=0.0, le=500.0, doc="largest plausible change between samples")
     telemetry_timeout_s: float = _f(0.1, unit="s", gt=0.0, le=5.0, doc="no new vehicle state for this long")
+    contact_pose_stale_s: float = _f(
+        0.04, unit="s", gt=0.0, le=1.0,
+        doc="pressing on the wall and no new vehicle state for this long (below telemetry_timeout_s): "
+            "the force off and the arm folded before the link loss is declared (pose_stale); a few "
+            "periods of the autopilot's pose stream, so its jitter does not end a contact")
+    retract_clear_m: float = _f(
+        0.08, unit="m", gt=0.0, le=0.3,
+        doc="a quick retract from the wall first moves the tool this far back in the arm's frame")
+    retract_clear_s: float = _f(
+        0.06, unit="s", gt=0.005, le=1.0,
+        doc="over this; the fold to the stowed posture starts halfway through it")
     link_loss_action_after_s: float = _f(2.0, unit="s", ge=0.0, le=60.0,
                                          doc="link lost this long: hold or land through the autopilot")
     servo_silent_s: float = _f(0.02, unit="s", gt=0.0, le=1.0, doc="a joint not answering for this long")
@@ -249,6 +260,9 @@ class SafetyCfg(Strict):
         if self.force_ramp_s > self.force_to_zero_s:
             raise ValueError(f"force_ramp_s ({self.force_ramp_s:g} s) must not exceed "
                              f"force_to_zero_s ({self.force_to_zero_s:g} s)")
+        if self.contact_pose_stale_s >= self.telemetry_timeout_s:
+            raise ValueError(f"contact_pose_stale_s ({self.contact_pose_stale_s:g} s) must be below "
+                             f"telemetry_timeout_s ({self.telemetry_timeout_s:g} s)")
         return self
 
 

@@ -10,3 +10,5 @@ platform:
   rate_hz: 250.0
 sensors:
   pose_stream_hz: 250.0   # --wire requests ATTITUDE and LOCAL_POSITION_NED at this rate
+safety:
+  contact_pose_stale_s: 0.016   # four periods of that stream (below telemetry_timeout_s)

@@ -17,6 +17,7 @@ devices:
   force_sensor: {backend: sim}
 safety:                      # companion.safety.supervisor; every field: app_profile.SafetyCfg
   telemetry_timeout_s: 0.02  # the sim autopilot's state comes every physics step (1 kHz)
+  contact_pose_stale_s: 0.01 # ten of its samples (a real autopilot's stream: the 0.04 s default)
   battery_min_v: 14.0        # 4S pack
   geofence: {min_m: [-1.0, -1.0, -0.5], max_m: [2.5, 1.0, 4.0]}
 sim:
