@@ -126,10 +126,10 @@ def test_the_force_bound_is_the_missions_contact_limit() -> None:
 
 
 def test_a_force_above_the_bound_after_the_fault_fails_the_row(tmp_path: Path) -> None:
-    # about the quick retract as it was before the tool went straight back first (a plain
-    # joint-space fold from 5 ms after the fault: the tool starts along the wall and the
-    # body pitches it back in; measured 7.2 N): in time and intact, so only the force rule fails it
-    (row,) = run_matrix(tmp_path / "plain", ["safety.retract_clear_m=0.001", "safety.retract_clear_s=0.01"],
+    # a quick retract that takes the tool only 20 mm straight back before folding: the body,
+    # nobody's to command after the link loss, pitches it back into the wall (measured
+    # 21.8 N; 2.95 N with the shipped 80 mm): in time and intact, so only the force rule fails it
+    (row,) = run_matrix(tmp_path / "short", ["safety.retract_clear_m=0.02"],
                         kinds=["link_loss"], jobs=2)  # one child process (see quick_rows)
     assert row.time_to_safe_s is not None and row.time_to_safe_s <= row.deadline_s and row.log_intact
     assert row.force_checked_peak_n > MISSION_MAX_FORCE_N
