@@ -35,6 +35,10 @@ SERVICE_ENV = {"PYTHONUNBUFFERED": "1", "PYTHONDONTWRITEBYTECODE": "1", "PYTHONF
                "PATH": "/usr/bin:/bin", "LANG": "C.UTF-8"}
 
 
+# companion check on a profile with every device: autopilot link, servos, force sensor, its tare
+CHECKS = 4
+
+
 def _run(cmd: list[str], cwd: Path, timeout: float = 600, **kw: object) -> subprocess.CompletedProcess[str]:
     return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout, check=False, **kw)  # type: ignore[call-overload]
 
@@ -110,7 +114,7 @@ def test_the_installed_app_runs_a_study_and_checks_the_shipped_sim_profile(root:
     assert (work / "runs/paper-arm/latest/metrics.json").is_file()
     res = _run([_companion(root), "check", "--profile", str(_shipped_config(root) / "app/sim.yaml")], work)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert res.stdout.count("[ok]") == 3 and "[FAIL]" not in res.stdout
+    assert res.stdout.count("[ok]") == CHECKS and "[FAIL]" not in res.stdout
 
 
 def _as_service_user(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -165,14 +169,14 @@ def test_the_guide_installs_a_service_that_verifies_and_checks(root: Path) -> No
     state.chmod(0o750)
     res = _as_service_user([_companion(root), "check", "--profile", str(profile)], state)
     assert f"profile {profile}: valid" in res.stdout, res.stdout + res.stderr
-    assert res.returncode in (0, 1) and res.stdout.count("[ok]") + res.stdout.count("[FAIL]") == 3
+    assert res.returncode in (0, 1) and res.stdout.count("[ok]") + res.stdout.count("[FAIL]") == CHECKS
     assert "Traceback" not in res.stderr, res.stderr[-3000:]
     res = _run([_companion(root), "install-service", "--root", str(root), "--group", "nogroup",
                 "--profile", "shipped:app/sim.yaml", "--force"], work)
     assert res.returncode == 0, res.stderr
     res = _as_service_user([_companion(root), "check", "--profile", str(profile)], state)
     assert res.returncode == 0, res.stdout + res.stderr
-    assert res.stdout.count("[ok]") == 3 and "[FAIL]" not in res.stdout
+    assert res.stdout.count("[ok]") == CHECKS and "[FAIL]" not in res.stdout
     assert "Traceback" not in res.stderr
 
 

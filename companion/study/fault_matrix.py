@@ -81,7 +81,10 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     "controller_nan": ({}, Fault.CONTROLLER),
     "arm_overrun": ({"period_factor": 20, "duration_s": 0.02}, Fault.LOOP_OVERRUN),  # one 20 ms stall
     "battery_low": ({}, Fault.BATTERY_LOW),
-    "geofence": ({}, Fault.GEOFENCE),
+    # an updraft out of the fence's top: a sideways gust while pressing (the fault's default
+    # 30 N along -y) slides the tool into the wall first, and the penetration limit (a safe
+    # reaction too) fires before the fence is crossed
+    "geofence": ({"force_n": [0.0, 0.0, 40.0]}, Fault.GEOFENCE),
 }
 # a later reaction the row must also show (the full reaction after an early one)
 FOLLOW_UP: dict[str, Fault] = {"telemetry_loss": Fault.LINK_LOSS}

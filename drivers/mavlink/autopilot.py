@@ -102,6 +102,10 @@ _AUTOPILOT_FLAVOUR = {
 _CATCH_UP_AFTER_S = 0.02
 #: After a refused command, texts that trail its COMMAND_ACK are awaited this long [s].
 _REFUSAL_TEXT_GRACE_S = 0.15
+# mode_confirm_timeout_s counts on the driver's clock (the simulated world's in --sim --wire,
+# where the emulator's 1 Hz heartbeat is 1 Hz of that clock); a clock that runs this many
+# times slower than the wall, or stops, ends the wait all the same
+_CONFIRM_WALL_FACTOR = 10.0
 #: Texts of at most this MAV_SEVERITY (WARNING) are a refusal's reason.
 _REASON_SEVERITY = mavlink.MAV_SEVERITY_WARNING
 
@@ -1246,12 +1250,18 @@ class MavlinkAutopilot(AsyncDevice):
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         entry = (predicate, fut)
         self._status_waiters.append(entry)
+        timeout = self.config.mode_confirm_timeout_s
+        start = self._clock()
+        wall_end = time.monotonic() + _CONFIRM_WALL_FACTOR * timeout
         try:
-            await asyncio.wait_for(fut, self.config.mode_confirm_timeout_s)
-        except TimeoutError:
-            self._errors.count("timeout", f"{name}: heartbeat did not confirm")
-            raise CommandTimeoutError(f"{name}: acknowledged, but the heartbeat did not show "
-                                      f"it within {self.config.mode_confirm_timeout_s} s") from None
+            while not fut.done():
+                left = timeout - (self._clock() - start)
+                if left <= 0.0 or time.monotonic() >= wall_end:
+                    self._errors.count("timeout", f"{name}: heartbeat did not confirm")
+                    raise CommandTimeoutError(f"{name}: acknowledged, but the heartbeat did not show "
+                                              f"it within {timeout} s")
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(asyncio.shield(fut), min(left, 0.05))
         finally:
             with contextlib.suppress(ValueError):
                 self._status_waiters.remove(entry)
