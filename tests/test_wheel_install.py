@@ -169,7 +169,9 @@ def test_the_guide_installs_a_service_that_verifies_and_checks(root: Path) -> No
     state.chmod(0o750)
     res = _as_service_user([_companion(root), "check", "--profile", str(profile)], state)
     assert f"profile {profile}: valid" in res.stdout, res.stdout + res.stderr
-    assert res.returncode in (0, 1) and res.stdout.count("[ok]") + res.stdout.count("[FAIL]") == CHECKS
+    # the Pi's CAN bus is not here: its two devices fail, each with its line, and nothing is armed
+    assert res.returncode == 1 and "[FAIL] servos" in res.stdout and "[FAIL] force sensor" in res.stdout
+    assert "nothing would be armed" in res.stderr
     assert "Traceback" not in res.stderr, res.stderr[-3000:]
     res = _run([_companion(root), "install-service", "--root", str(root), "--group", "nogroup",
                 "--profile", "shipped:app/sim.yaml", "--force"], work)
