@@ -11,8 +11,10 @@ running after ``HANG_S`` is killed and fails the test as a hang).
 
 from __future__ import annotations
 
+import json
 import os
 import random
+import signal
 import struct
 import subprocess
 import sys
@@ -43,31 +45,44 @@ class Outcome:
     killed: bool
 
 
+# Linux hands a child the peak RSS of the process it was forked from (ru_maxrss survives
+# fork and exec), so a test process that flew a mission earlier would be charged for it. The
+# CLI is therefore started by a small launcher, and its rusage comes from the launcher's wait4.
+_LAUNCHER = (
+    "import json, os, subprocess, sys\n"
+    "p = subprocess.Popen(sys.argv[2:], stdin=subprocess.DEVNULL)\n"
+    "_, status, u = os.wait4(p.pid, 0)\n"
+    "with open(sys.argv[1], 'w') as f:\n"
+    "    json.dump([os.waitstatus_to_exitcode(status), u.ru_utime + u.ru_stime, u.ru_maxrss], f)\n"
+)
+
+
 def run_cli(args: list[str], tmp_path: Path) -> Outcome:
-    """``python -m companion.cli ARGS`` in a child; its own rusage from ``wait4``."""
-    out, err = tmp_path / "cli.stdout", tmp_path / "cli.stderr"
+    """``python -m companion.cli ARGS`` in a grandchild; its own rusage from ``wait4``."""
+    out, err, usage_file = tmp_path / "cli.stdout", tmp_path / "cli.stderr", tmp_path / "cli.rusage"
     with open(out, "wb") as fo, open(err, "wb") as fe:
-        proc = subprocess.Popen([sys.executable, "-m", "companion.cli", *args], cwd=REPO,
-                                stdin=subprocess.DEVNULL, stdout=fo, stderr=fe)
+        proc = subprocess.Popen([sys.executable, "-c", _LAUNCHER, str(usage_file), sys.executable, "-m",
+                                 "companion.cli", *args], cwd=REPO, stdin=subprocess.DEVNULL,
+                                stdout=fo, stderr=fe, start_new_session=True)
     killed = threading.Event()
 
     def kill() -> None:
         killed.set()
-        proc.kill()
+        os.killpg(proc.pid, signal.SIGKILL)
 
     timer = threading.Timer(HANG_S, kill)
     timer.start()
     try:
-        _, status, usage = os.wait4(proc.pid, 0)
+        proc.wait()
     finally:
         timer.cancel()
-    proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here: Popen must not wait again
+    rc, cpu_s, maxrss_kib = json.loads(usage_file.read_text()) if usage_file.exists() else (-9, HANG_S, 0)
     return Outcome(
-        rc=proc.returncode,
+        rc=rc,
         stderr=err.read_bytes()[:200_000].decode(errors="replace"),
         stdout=out.read_bytes()[:200_000].decode(errors="replace"),
-        cpu_s=usage.ru_utime + usage.ru_stime,
-        rss_mb=usage.ru_maxrss / 1024.0,  # KiB on Linux
+        cpu_s=cpu_s,
+        rss_mb=maxrss_kib / 1024.0,  # KiB on Linux
         killed=killed.is_set(),
     )
 
