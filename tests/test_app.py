@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.cli import main
@@ -62,8 +63,6 @@ def test_the_log_holds_every_loop_and_the_phase_events(paper_flight: tuple[dict,
 def test_no_joint_nears_its_torque_limit_in_any_phase(paper_flight: tuple[dict, Path]) -> None:
     """Landing and takeoff, where the autopilot flies on its own, included: there the arm's
     reaction is not cancelled and a law tuned for a held base limit-cycled at +-18 N m."""
-    import numpy as np
-
     _, out = paper_flight
     log = read_log(out / "flight.mcap")
     arm, events = log["/arm"], log["/events"]
