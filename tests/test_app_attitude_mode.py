@@ -21,6 +21,7 @@ def _fly(tmp_path: Path, overrides: list[str]) -> dict:
     return run_app(profile, load_mission("paper"), options)
 
 
+@pytest.mark.slow  # a whole paper mission (47 s simulated, about 80 s of CPU here)
 def test_attitude_mode_holds_the_force_with_realistic_sensors(tmp_path: Path) -> None:
     summary = _fly(tmp_path, [])
     assert summary["mission_complete"] is True, summary["aborted_reason"]

@@ -3,7 +3,8 @@ time, the force after the fault stays within the matrix mission's ``max_force_n`
 raises, the log is intact (``companion scenario faults``: the whole matrix is ``slow``,
 about 60 s on two processes; the default run flies the rows of the stale pose and the
 link loss, whose reactions fold the arm away from the wall). Plus one ``--fault`` flight
-through the command line and a signal during the safe sequence."""
+through the command line and a signal during the safe sequence; the flights showing that
+the force rule, the deadline and a failing arm law each fail a row are ``slow`` too."""
 
 from __future__ import annotations
 
@@ -114,6 +115,14 @@ def test_the_arm_folds_off_the_wall_within_the_force_bound(
     assert row["force_peak_n"] < 3.5  # 3 N held: no rebound into the wall on the way out
     events = read_log(out / kind / "flight.mcap")["/events"]
     assert any("quick retract" in str(t) and "mm back first" in str(t) for t in events["text"])
+    assert not any("step failed" in str(t) for t in events["text"])
+    if kind == "link_loss":
+        # the autopilot took its own failsafe (HOLD) while the link was down: the LAND the
+        # reaction planned is not sent, and nobody waits for a landing that is not coming
+        # (the safe sequence waited 30 s, then reported "platform step failed")
+        assert any(str(t).startswith("land not sent: ") for t in events["text"])
+        summary = json.loads((out / kind / "summary.json").read_text())
+        assert summary["duration_s"] - summary["reactions"][-1]["t_s"] < 1.0
 
 
 def test_the_force_bound_is_the_missions_contact_limit() -> None:
@@ -125,6 +134,7 @@ def test_the_force_bound_is_the_missions_contact_limit() -> None:
             update={"phases": [p for p in load_mission("paper").phases if p.type != "contact"]}))
 
 
+@pytest.mark.slow
 def test_a_force_above_the_bound_after_the_fault_fails_the_row(tmp_path: Path) -> None:
     # a quick retract that takes the tool only 20 mm straight back before folding: the body,
     # nobody's to command after the link loss, pitches it back into the wall (measured
@@ -138,13 +148,17 @@ def test_a_force_above_the_bound_after_the_fault_fails_the_row(tmp_path: Path) -
         f"above {MISSION_MAX_FORCE_N:g} N (the contact phase's max_force_n")
 
 
-def test_the_matrix_reports_a_missed_deadline_and_a_broken_log(
-    quick_rows: tuple[list[dict[str, Any]], Path], tmp_path: Path
-) -> None:
+@pytest.mark.slow
+def test_the_matrix_reports_a_missed_deadline(tmp_path: Path) -> None:
     row = run_row("contact_force", tmp_path / "tight",
                   ["safety.force_to_zero_s=0.003", "safety.force_ramp_s=0.003"])
     assert not row.ok and "deadline 5.0 ms" in row.problems and row.log_intact
     assert row.force_bound_from == "deadline" and row.force_peak_n > MISSION_MAX_FORCE_N
+
+
+def test_the_matrix_reports_a_broken_log(
+    quick_rows: tuple[list[dict[str, Any]], Path], tmp_path: Path
+) -> None:
     out = quick_rows[1]
     reaction_t = json.loads((out / "link_loss" / "summary.json").read_text())["reactions"][0]["t_s"]
     cut = tmp_path / "cut.mcap"
@@ -175,6 +189,7 @@ def test_a_fault_from_the_command_line_ends_in_the_safe_sequence(tmp_path: Path)
     assert after.any() and (arm["tau3"][after] == 0.0).all()  # joint 2 torque off from then on
 
 
+@pytest.mark.slow
 def test_an_arm_law_that_keeps_failing_leaves_the_arm_limp_and_the_vehicle_to_the_autopilot(
     tmp_path: Path,
 ) -> None:

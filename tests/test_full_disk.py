@@ -220,6 +220,7 @@ def test_the_app_flies_its_mission_with_the_log_on_a_full_disk(tmp_path: Path) -
     assert len(warned) == 1, res.stderr
 
 
+@pytest.mark.slow
 @needs_tmpfs
 def test_the_cli_exits_cleanly_when_the_disk_is_full(tmp_path: Path) -> None:
     mission = tmp_path / "hop.yaml"

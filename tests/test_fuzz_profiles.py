@@ -45,6 +45,8 @@ from companion.profiles.profile import (
 
 #: Every SAMPLE-th mutation also goes through a YAML file and the real loader.
 SAMPLE = int(os.environ.get("FUZZ_PROFILE_SAMPLE", "25"))
+# libyaml's emitter when PyYAML has it (the same YAML, about 10x faster)
+SAFE_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
 # ============================================================================ the walk
@@ -191,15 +193,19 @@ def apply(tree: dict[str, Any], dump: dict[str, Any], m: Mutation) -> tuple[dict
     ``dump``: the validated model as Python values, to write out a section or tuple that the
     file leaves at its default before a value inside it is changed.
     """
-    out = copy.deepcopy(tree)
+    # copied along the mutated path only (the rest is shared with ``tree``, which the
+    # validators never change: checked once per subject in fuzz_subject)
+    out = dict(tree)
     *parents, last = m.leaf.path
     node: Any = out
     for depth, part in enumerate(parents):
         if isinstance(part, str) and part not in node:
             default = copy.deepcopy(_node(dump, tuple(parents[: depth + 1])))
             node[part] = list(default) if isinstance(default, tuple) else default
-        elif isinstance(node[part], tuple):
-            node[part] = list(node[part])
+        else:
+            child = node[part]
+            node[part] = dict(child) if isinstance(child, dict) else list(child) \
+                if isinstance(child, (list, tuple)) else child
         node = node[part]
     if m.kind == "extra":
         key = f"{last}_typo"
@@ -293,6 +299,7 @@ def fuzz_subject(key: str, tmp_path: Path, sample: int) -> dict[str, Any]:
     model = subject.validate(tree, source)  # the shipped profile is valid
     dump = model.model_dump()
     leaves = list(walk(model))
+    pristine = copy.deepcopy(tree)
     failures: list[str] = []
     tried = 0
     fields = set()
@@ -314,7 +321,7 @@ def fuzz_subject(key: str, tmp_path: Path, sample: int) -> dict[str, Any]:
                 continue
             if tried % sample == 0 and not m.accept:  # the same through a real file
                 path = Path(source)
-                path.write_text(yaml.safe_dump(bad, sort_keys=False))
+                path.write_text(yaml.dump(bad, Dumper=SAFE_DUMPER, sort_keys=False))
                 try:
                     subject.load_file(path)
                 except ProfileError as err:
@@ -322,6 +329,8 @@ def fuzz_subject(key: str, tmp_path: Path, sample: int) -> dict[str, Any]:
                         failures.append(f"{m.label} (file): {why}")
                 else:
                     failures.append(f"{m.label} (file): accepted")
+    if tree != pristine:
+        failures.append("a validator changed the tree it was given")
     return {"fields": len(fields), "mutations": tried, "failures": failures}
 
 

@@ -205,9 +205,10 @@ def test_energy_is_conserved_through_an_undamped_wall_contact() -> None:
     plant.set_state(velocity_m_s=(0.1, 0.0, 0.0), qd=(0.5, 0.0, 0.0))
     energy0 = plant.energy()
     worst, peak = 0.0, 0.0
-    for _ in range(5000):
+    for k in range(5000):
         plant.step(1e-4, 0.0, ZERO3, ZERO3)
-        worst = max(worst, abs(plant.energy() - energy0))
+        if k % 5 == 4:  # every 0.5 ms (the contact lasts tens of ms); energy() costs 5 steps
+            worst = max(worst, abs(plant.energy() - energy0))
         peak = max(peak, plant.contact_force_n)
     assert peak > 5.0
     assert worst < 1e-5 * energy0  # all kinetic + elastic here (no gravity)

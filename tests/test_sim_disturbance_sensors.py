@@ -260,6 +260,7 @@ def test_pose_sensor_two_channels_have_their_own_delays() -> None:
         assert rate[0] == pytest.approx(max(0.0, t - 0.001))
 
 
+@pytest.mark.slow  # 500,000 samples: the stationary std needs hundreds of correlation times
 def test_pose_sensor_attitude_wander_and_rate_bias() -> None:
     # Gauss-Markov wander: stationary std and correlation time, whatever the call rate
     for dt in (1e-3, 4e-3):

@@ -29,6 +29,7 @@ conditions:
 """
 
 
+@pytest.mark.slow  # two Dask worker processes flying a campaign twice
 @pytest.mark.timeout(900)  # a real cluster of two processes on a shared two-core machine
 def test_campaign_on_two_dask_workers_resumes(tmp_path, capsys):
     cond = tmp_path / "cond.yaml"

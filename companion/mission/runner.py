@@ -53,6 +53,8 @@ from companion.mission.phases import (
 from companion.safety.supervisor import PlatformAction, Reaction
 
 log = logging.getLogger(__name__)
+
+LANDED_WITHIN_S = 30.0  # the safe sequence's LAND: disarmed within this [s], or it reports it
 Triple = tuple[float, float, float]
 
 
@@ -450,11 +452,13 @@ class MissionRunner:
         sp.platform_active = False
         if not await self._command_mode(mode, self.clock.now() + self.command_retry_s):
             raise CommandTimeoutError(f"{mode.value}: no answer for {self.command_retry_s:g} s")
+        if self.autopilot.status().autopilot_decision:
+            return  # not sent: the autopilot's own failsafe has the vehicle, and lands it or not
         if mode is FlightMode.LAND:
-            landed_by = self.clock.now() + 30.0
+            landed_by = self.clock.now() + LANDED_WITHIN_S
             while self.autopilot.status().armed:
                 if self.clock.now() > landed_by:
-                    raise MissionTimeout
+                    raise MissionTimeout(f"still armed {LANDED_WITHIN_S:g} s after LAND was accepted")
                 await self.clock.sleep(0.05)
 
     async def _command_mode(self, mode: FlightMode, until_s: float) -> bool:
