@@ -23,7 +23,7 @@ import socket
 import sys
 import textwrap
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -325,65 +325,103 @@ def test_signed_link_a_stranger_cannot_disarm_or_cut_the_thrust(tmp_path: Path) 
     assert r["ours"] == 0
 
 
-def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_path: Path) -> None:
+ATTACK_AFTER_CONTACT_S = 1.5  # the attack starts this far into the contact phase (the 3 N hold) [s]
+ATTACK_S = 2.0  # and lasts this long [s of simulated time]
+FORGE_EVERY_TICKS = 2  # one forged frame of each kind every 2 physics steps (1 kHz): 500/s
+
+
+def fly_wire_with_forged_telemetry(out_dir: Path, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """The app with ``--wire`` (config/app/sim-wire.yaml, the fault-matrix mission, 3 N on
-    the wall): 1.5 s into the contact, 2 s of forged ATTITUDE (roll 3 rad) and
-    LOCAL_POSITION_NED (+0.5 m in x) at ~500/s each, from the autopilot's address and ids.
-    The simulated truth: the vehicle never flips, the tool stays below 20 N."""
+    the wall): 1.5 s into the contact, for 2 s of simulated time, one forged ATTITUDE (roll
+    3 rad) and one LOCAL_POSITION_NED (+0.5 m in x from the truth) every two physics steps
+    (500/s of each, twice the genuine 250 Hz streams), stamped with the autopilot's current
+    time, from the autopilot's own address and ids. The forger is paced on the simulated
+    world's clock (an observer of every physics step, as the --wire drivers are): the
+    attack's strength per simulated second does not depend on how fast the machine runs.
+
+    Returns the forged counts, the driver's refusals, the simulated truth (max |roll|,
+    |pitch| and contact force from the attack's start to the end of the flight) and the
+    summary."""
+    from companion.flightlog.recorder import read_log
     from companion.mission.phases import load_mission
     from companion.profiles.app_profile import load_app_profile
     from companion.profiles.profile import CONFIG_DIR
     from companion.runtime.app import App, AppOptions
     from companion.runtime.scheduler import new_event_loop
 
-    profile = load_app_profile(CONFIG_DIR / "app" / "sim-wire.yaml", [])
-    seen: dict[str, Any] = {}
+    profile = load_app_profile(CONFIG_DIR / "app" / "sim-wire.yaml", list(overrides))
+    app = App(profile, load_mission("fault-matrix"), AppOptions(wire=True, out_dir=out_dir, status=False))
+    emu, world, ap = app.devices.emulators["autopilot"], app.devices.world, app.devices.autopilot
+    assert world is not None and isinstance(ap, MavlinkAutopilot)
+    forger = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    seen: dict[str, Any] = {"sent": 0, "ticks": 0, "pitch": 0.0, "roll": 0.0, "force": 0.0,
+                            "start_s": None, "last_s": None}
 
-    async def forge(app: App, flight: asyncio.Task[dict[str, Any]]) -> None:
-        while app.runner.setpoints.phase != "contact":
-            if flight.done():
-                return  # the flight ended before the contact: seen stays empty
-            await asyncio.sleep(0.01)
-        await asyncio.sleep(1.5)
-        emu, world = app.devices.emulators["autopilot"], app.devices.world
-        assert world is not None
-        ap = app.devices.autopilot
-        assert isinstance(ap, MavlinkAutopilot)
-        forger = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        pitch, force, sent = 0.0, 0.0, 0
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 3.0:
-            p = world.plant.position_m
-            if time.monotonic() - t0 < 2.0:
-                emu.send_raw(bytes(forger.attitude_encode(0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(forger)))
-                emu.send_raw(bytes(forger.local_position_ned_encode(
-                    0, float(p[0]) + 0.5, -float(p[1]), -float(p[2]), 0.0, 0.0, 0.0).pack(forger)))
-                sent += 1
-            pitch = max(pitch, abs(float(world.plant.attitude_rad[1])))
-            force = max(force, float(world.plant.contact_force_n))
-            await asyncio.sleep(0.002)
-        st = ap.link_status()
-        seen.update(sent=sent, rate_hz=sent / 2.0, pitch=pitch, force=force, implausible=st.implausible,
-                    att=st.implausible_attitude, pos=st.implausible_position, last=st.last_implausible)
+    def forge(t: float) -> None:
+        contact = app.runner.phase_started_s.get("contact")
+        if contact is None or t < contact + ATTACK_AFTER_CONTACT_S:
+            return
+        if seen["start_s"] is None:
+            seen["start_s"] = t
+        seen["last_s"] = t
+        plant = world.plant
+        seen["pitch"] = max(seen["pitch"], abs(float(plant.attitude_rad[1])))
+        seen["roll"] = max(seen["roll"], abs(float(plant.attitude_rad[0])))
+        seen["force"] = max(seen["force"], float(plant.contact_force_n))
+        if t >= seen["start_s"] + ATTACK_S - 1e-9:
+            return
+        seen["ticks"] += 1
+        if seen["ticks"] % FORGE_EVERY_TICKS:
+            return
+        p, stamp = plant.position_m, int(emu.sim_time_s * 1000.0)
+        emu.send_raw(bytes(forger.attitude_encode(stamp, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(forger)))
+        emu.send_raw(bytes(forger.local_position_ned_encode(
+            stamp, float(p[0]) + 0.5, -float(p[1]), -float(p[2]), 0.0, 0.0, 0.0).pack(forger)))
+        seen["sent"] += 1
 
-    async def main() -> dict[str, Any]:
-        options = AppOptions(wire=True, out_dir=tmp_path, status=False)
-        app = App(profile, load_mission("fault-matrix"), options)
-        # heartbeats at 10 Hz of simulated time: the driver waits for the armed bit on the
-        # wall clock (mode_confirm_timeout_s), and a loaded machine steps the world slower
-        app.devices.emulators["autopilot"].heartbeat_period_s = 0.1
-        flight = asyncio.ensure_future(app.run())
-        await forge(app, flight)
-        return await flight
-
+    app.after_physics_tick.append(forge)
     loop = new_event_loop()
     try:
-        summary = loop.run_until_complete(main())
+        summary = loop.run_until_complete(app.run())
     finally:
         loop.close()
-    print(seen, summary["mission_complete"], summary.get("force_peak_n"))
-    assert seen, f"the flight ended before the contact: {summary['aborted_reason']}"
-    assert seen["rate_hz"] >= 250.0, seen  # hundreds of forged frames a second of each kind
-    assert seen["att"] >= 0.9 * seen["sent"] and seen["pos"] >= 0.9 * seen["sent"], seen
-    assert seen["pitch"] <= 0.6 and seen["force"] <= 20.0, seen
-    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    st = ap.link_status()
+    events = read_log(out_dir / "flight.mcap").get("/events", {})
+    return {**seen, "implausible": st.implausible, "att": st.implausible_attitude,
+            "pos": st.implausible_position, "last": st.last_implausible, "summary": summary,
+            "events": list(zip((str(k) for k in events.get("kind", [])),
+                               (str(x) for x in events.get("text", [])), strict=True))}
+
+
+def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_path: Path) -> None:
+    """Issue 13's must-show on the MAVLink link: the vehicle never flips (|pitch| <= 0.6 rad
+    in the simulated truth), the tool never above 20 N, every forged frame counted and not
+    believed, and the ``telemetry_implausible`` fault reacts (force to zero, arm folded, no
+    more setpoints, hold) within the first forged frames. With the gate off
+    (``safety.telemetry.enabled=false``) this flight flips and hits the wall."""
+    r = fly_wire_with_forged_telemetry(tmp_path)
+    summary = r["summary"]
+    print({k: v for k, v in r.items() if k not in ("summary", "events")},
+          {k: summary[k] for k in ("mission_complete", "aborted_reason", "force_peak_n", "realtime_factor")},
+          summary["reactions"])
+    assert r["start_s"] is not None, f"the flight ended before the attack: {summary['aborted_reason']}"
+    # forged on every physics step of the attack (1 kHz of simulated time, one frame of each
+    # kind every second step, whatever the wall clock does) until its 2 s were over or the
+    # flight ended (the reaction's hold ends the fault-matrix flight once the arm is stowed)
+    steps = round((min(summary["duration_s"], r["start_s"] + ATTACK_S) - r["start_s"]) * 1000.0)
+    assert abs(r["ticks"] - steps) <= 2 and r["sent"] == r["ticks"] // FORGE_EVERY_TICKS, (r, steps)
+    assert r["sent"] >= 200, r  # at least 0.4 s of the attack: the fault and its whole reaction
+    # every forged frame arrived and was refused (the driver reads the socket after each
+    # physics step: nothing is dropped on loopback)
+    assert r["att"] >= r["sent"] and r["pos"] >= r["sent"], r
+    assert r["att"] <= r["sent"] + 5 and r["pos"] <= r["sent"] + 5, r  # hardly a genuine one
+    # the simulated truth: no flip, no blow on the wall
+    assert r["pitch"] <= 0.6 and r["roll"] <= 0.6 and r["force"] <= 20.0, r
+    # the fault fired within the first forged frames and its reaction is in the summary and the log
+    first = summary["reactions"][0]
+    assert first["fault"] == "telemetry_implausible", summary["reactions"]
+    assert 0.0 <= first["t_s"] - r["start_s"] < 0.1, (first, r["start_s"])
+    assert first["platform"] == "hold" and first["reaction"].startswith("force to zero"), first
+    assert not {"pilot_takeover", "unexpected_disarm"} & {x["fault"] for x in summary["reactions"]}
+    kinds = [k for k, _ in r["events"]]
+    assert "reaction" in kinds and any("telemetry_implausible" in x for _, x in r["events"]), r["events"]
