@@ -270,6 +270,18 @@ def test_the_gate_alone_counts_runs_and_recovers() -> None:
     assert g2.check_attitude(0.004, (0.0, 0.0, -math.pi + 0.01), (0.0, 0.0, 0.0)) == ""
 
 
+def test_the_arm_reaction_on_the_body_is_a_plausible_angular_acceleration() -> None:
+    """A quick retract from the wall (the arm folding at joint 1's torque limit) pitches the
+    body at ~480 rad/s^2: body rate 1 up 1.9 rad/s between two 250 Hz samples, measured in
+    the forged-telemetry --wire flight, where the old bound (300 rad/s^2, the rotors' torque
+    alone) refused three genuine samples. Believed; 3.9 rad/s in 4 ms (~980 rad/s^2) not."""
+    g = PlausibilityGate(PlausibilityLimits())
+    assert g.check_attitude(0.0, (0.0, 0.05, 0.0), (0.0, 0.2, 0.0)) == ""
+    assert g.check_attitude(0.004, (0.0, 0.058, 0.0), (0.0, 2.1, 0.0)) == ""
+    assert g.check_attitude(0.008, (0.0, 0.07, 0.0), (0.0, 6.0, 0.0)).startswith("body rate 1 jumped")
+    assert g.rejected == 1
+
+
 # ---------------------------------------------------------------- signing, both ends
 def _key_file(tmp_path: Path, key: bytes, name: str = "mavlink.key") -> str:
     p = tmp_path / name

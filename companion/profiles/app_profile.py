@@ -194,8 +194,9 @@ class TelemetryPlausibilityCfg(Strict):
     enabled: bool = True
     max_rate_rad_s: float = _f(6.0, unit="rad/s", gt=0.5, le=50.0,
                                doc="body rate (PX4 MC_ROLLRATE_MAX default 220 deg/s = 3.8 rad/s)")
-    max_angular_accel_rad_s2: float = _f(300.0, unit="rad/s^2", gt=1.0, le=10_000.0,
-                                         doc="max torque / inertia: 6 N m / 0.032 kg m^2 = 190")
+    max_angular_accel_rad_s2: float = _f(
+        800.0, unit="rad/s^2", gt=1.0, le=10_000.0,
+        doc="(rotor torque 6 N m + the arm's reaction, joint 1's 18 N m) / 0.032 kg m^2 = 750")
     max_speed_m_s: float = _f(15.0, unit="m/s", gt=0.5, le=100.0, doc="PX4 MPC_XY_VEL_MAX default 12 m/s")
     max_accel_m_s2: float = _f(40.0, unit="m/s^2", gt=1.0, le=500.0,
                                doc="max thrust / mass + g: 60 N / 2.32 kg + 9.81 = 36")

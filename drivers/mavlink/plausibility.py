@@ -41,7 +41,9 @@ class PlausibilityLimits:
     """What the vehicle can physically do (SI units; defaults for the 2.3 kg vehicle).
 
     max_rate_rad_s: body rate [rad/s] (PX4 MC_ROLLRATE_MAX default 220 deg/s = 3.8 rad/s).
-    max_angular_accel_rad_s2: [rad/s^2] (max torque / inertia: 6 N m / 0.032 kg m^2 = 190).
+    max_angular_accel_rad_s2: [rad/s^2] ((max rotor torque 6 N m + the arm's reaction on the
+        body, up to joint 1's 18 N m) / pitch inertia 0.032 kg m^2 = 750: a quick retract
+        from the wall pitches the body at ~480 rad/s^2, measured in a --wire flight).
     max_speed_m_s: [m/s] (PX4 MPC_XY_VEL_MAX default 12 m/s).
     max_accel_m_s2: [m/s^2] (max thrust / mass + g: 60 N / 2.32 kg + 9.81 = 36).
     *_margin: noise and delivery-jitter allowance [rad, rad/s, m, m/s].
@@ -49,7 +51,7 @@ class PlausibilityLimits:
     """
 
     max_rate_rad_s: float = 6.0
-    max_angular_accel_rad_s2: float = 300.0
+    max_angular_accel_rad_s2: float = 800.0
     max_speed_m_s: float = 15.0
     max_accel_m_s2: float = 40.0
     attitude_margin_rad: float = 0.05
