@@ -15,6 +15,7 @@ import math
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -131,6 +132,8 @@ class Rig:
         return [r.fault for r in self.reactions]
 
     async def close(self) -> None:
+        for _ in range(60):  # a rogue has left: a contested joint's replies are believed again
+            self.tick()
         await self.force.close()
         stop = asyncio.Event()
 
@@ -158,9 +161,11 @@ def run(coro: object) -> None:
 
 def test_forged_joint_positions_are_counted_not_believed() -> None:
     """Joint 1 is really at 0.8 rad; for 0.5 s a rogue answers every command with "joint 1 at
-    0 rad" (the attack that crashed the vehicle, there for 2 s). The driver never reports 0 rad, keeps the
-    real replies and the supervisor raises joint_implausible (not a servo fault: the real
-    servo still answers)."""
+    0 rad" (the attack that crashed the vehicle, there for 2 s). The driver never reports
+    0 rad; two replies to one command prove a second sender, so from the second one on
+    neither is believed (nothing tells which is the servo's). The supervisor raises
+    joint_implausible at once, and the servo fault (joint 1 silent: torque off on it) once
+    nothing was believed for servo_silent_s."""
 
     async def main() -> None:
         rig = Rig()
@@ -173,13 +178,16 @@ def test_forged_joint_positions_are_counted_not_believed() -> None:
             s = rig.joints.latest()
             assert s is not None
             assert s.position_rad[1] == pytest.approx(0.8, abs=1e-3)
-        assert rig.joints.implausible_counts[1] == forged == 500
+        # each tick the forged reply and the servo's own: neither believed
+        assert rig.joints.implausible_counts[1] == 2 * forged == 1000
         assert rig.joints.implausible_counts[0] == rig.joints.implausible_counts[2] == 0
-        assert rig.joints.health().implausible == forged
-        assert Fault.JOINT_IMPLAUSIBLE in rig.faults()
-        assert Fault.SERVO not in rig.faults()
+        assert rig.joints.health().error_counts["excess_reply"] >= forged - 1
+        assert rig.joints.health().implausible == 2 * forged
         first = next(r for r in rig.reactions if r.fault is Fault.JOINT_IMPLAUSIBLE)
         assert first.t_s < 0.03 + 0.01  # within a few forged replies of the start (0.02 s)
+        servo = [r for r in rig.reactions if r.fault is Fault.SERVO]
+        assert len(servo) == 1 and servo[0].joint == 1 and "silent" in servo[0].reason, servo
+        assert 0.02 + 0.015 <= servo[0].t_s <= 0.02 + 0.025, servo  # servo_silent_s after the start
         await rig.close()
 
     run(main())
@@ -235,7 +243,9 @@ def test_forged_temperature_stream_is_a_fault_not_an_over_temperature() -> None:
             assert s is not None and s.temperature_c[2] == 40.0
         assert rig.joints.implausible_counts[2] >= 149
         assert Fault.JOINT_IMPLAUSIBLE in rig.faults()
-        assert Fault.SERVO not in rig.faults()
+        # never an over-temperature: the joint is contested, then silent (torque off on it)
+        servo = [r for r in rig.reactions if r.fault is Fault.SERVO]
+        assert [(r.joint, "silent" in r.reason) for r in servo] == [(2, True)], servo
         await rig.close()
 
     run(main())
@@ -381,6 +391,43 @@ def test_wire_fault_kinds_put_a_rogue_on_the_bus() -> None:
     run(main())
 
 
+def test_forged_force_stream_ahead_of_the_sensor_is_a_fault() -> None:
+    """``force_forged`` (``--wire`` only): a well-formed reading of 0 N in the sensor's name on
+    every tick, sent just before the sensor's own 2 N. Nothing on the frames tells the two
+    apart: the driver believes whichever comes first in a period (here the forged one; a
+    0 -> 2 N step is one a real contact makes) and refuses the other as too soon, so every
+    period one reading is refused and counted. The supervisor's ``force_implausible`` fires
+    within its run (5 in 0.1 s) and declares the force invalid: the arm no longer uses it."""
+    from pydantic import TypeAdapter
+
+    from companion.safety.faults import InjectedFault, validate_fault_args
+    from companion.safety.injection import FaultInjector
+
+    spec = TypeAdapter(InjectedFault).validate_python(
+        validate_fault_args(["force_forged@0.05:0.2,force_n=[0.0, 0.0, 0.0]"])[0])
+
+    async def main() -> None:
+        rig = Rig(fx=2.0)
+        rig.sensor.streaming = True
+        await rig.start()
+        events: list[tuple[str, str]] = []
+        injector = FaultInjector([spec], world=None,
+                                 emulators={"joints": rig.servos, "force_sensor": rig.sensor},
+                                 event=lambda kind, text: events.append((kind, text)))
+        for _ in range(300):
+            injector.tick(rig.clock.t, {})
+            rig.tick()
+        assert [k for k, _ in events] == ["fault_injected", "fault_cleared"]
+        assert rig.force.health().error_counts["implausible"] >= 190, rig.force.health().error_counts
+        first = next(r for r in rig.reactions if r.fault is Fault.FORCE_IMPLAUSIBLE)
+        assert 0.05 <= first.t_s <= 0.05 + 0.006 and first.force_valid is False, first
+        fs = rig.force.latest()  # the rogue has left: the sensor's own readings again
+        assert fs is not None and fs.force_n[0] == pytest.approx(2.0, abs=0.02)
+        await rig.close()
+
+    run(main())
+
+
 def test_wire_fault_kinds_are_refused_in_process() -> None:
     from pydantic import TypeAdapter
 
@@ -422,3 +469,112 @@ def test_the_supervisor_needs_a_run_not_a_sample() -> None:
     force = sup.check(_health(3.001, count + 5, force_implausible=5))
     assert [r.fault for r in force] == [Fault.FORCE_IMPLAUSIBLE] and force[0].force_valid is False
     assert force[0].describe() == "force to zero, retract; then land"
+
+
+ATTACK_AFTER_CONTACT_S = 1.5  # into the contact phase (the 3 N hold of the fault-matrix mission) [s]
+ATTACK_S = 2.0  # [s of simulated time]
+
+
+def fly_wire_with_a_rogue(out_dir: Path, fault: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """The app with ``--wire`` (config/app/sim-wire.yaml, the fault-matrix mission) and
+    ``--fault FAULT``: a rogue participant on the emulators' CAN channel, stepped with the
+    world (``per_tick`` / ``frames_per_tick`` per 1 kHz physics step of simulated time: the
+    attack's strength does not depend on the machine's speed). Returns the simulated truth
+    (max |roll|, |pitch| and contact force from the attack's start to the end of the
+    flight), the drivers' counts, the summary and the log's events."""
+    from companion.flightlog.recorder import read_log
+    from companion.mission.phases import load_mission
+    from companion.profiles.app_profile import load_app_profile
+    from companion.profiles.profile import CONFIG_DIR
+    from companion.runtime.app import App, AppOptions
+    from companion.runtime.scheduler import new_event_loop
+    from companion.safety.faults import validate_fault_args
+
+    profile = load_app_profile(CONFIG_DIR / "app" / "sim-wire.yaml", list(overrides),
+                               validate_fault_args([fault]))
+    app = App(profile, load_mission("fault-matrix"), AppOptions(wire=True, out_dir=out_dir, status=False))
+    world, joints, force = app.devices.world, app.devices.joints, app.devices.force_sensor
+    assert world is not None and isinstance(joints, CanJointActuators) and isinstance(force, CanForceSensor)
+    seen: dict[str, Any] = {"pitch": 0.0, "roll": 0.0, "force": 0.0, "start_s": None}
+
+    def watch(t: float) -> None:
+        contact = app.runner.phase_started_s.get("contact")
+        if contact is None or t < contact + ATTACK_AFTER_CONTACT_S:
+            return
+        if seen["start_s"] is None:
+            seen["start_s"] = t
+            seen["q1_true"] = float(world.plant.q[1])
+        plant = world.plant
+        seen["pitch"] = max(seen["pitch"], abs(float(plant.attitude_rad[1])))
+        seen["roll"] = max(seen["roll"], abs(float(plant.attitude_rad[0])))
+        seen["force"] = max(seen["force"], float(plant.contact_force_n))
+
+    app.after_physics_tick.append(watch)
+    loop = new_event_loop()
+    try:
+        summary = loop.run_until_complete(app.run())
+    finally:
+        loop.close()
+    events = read_log(out_dir / "flight.mcap").get("/events", {})
+    return {**seen, "joint_implausible": joints.implausible_counts,
+            "force_implausible": force.health().implausible,
+            "force_errors": dict(force.health().error_counts), "summary": summary,
+            "events": list(zip((str(k) for k in events.get("kind", [])),
+                               (str(x) for x in events.get("text", [])), strict=True))}
+
+
+def _check_wire_attack(r: dict[str, Any], fault: str) -> None:
+    summary = r["summary"]
+    print({k: v for k, v in r.items() if k not in ("summary", "events")},
+          {k: summary[k] for k in ("mission_complete", "aborted_reason", "force_peak_n", "realtime_factor")},
+          summary["reactions"], summary["faults_injected"])
+    assert r["start_s"] is not None, f"the flight ended before the attack: {summary['aborted_reason']}"
+    injected = summary["faults_injected"]
+    assert len(injected) == 1 and abs(injected[0]["t_s"] - r["start_s"]) <= 0.002, (injected, r["start_s"])
+    # the simulated truth: no flip, no blow on the wall
+    assert r["pitch"] <= 0.6 and r["roll"] <= 0.6 and r["force"] <= 20.0, r
+    first = summary["reactions"][0]
+    assert first["fault"] == fault, summary["reactions"]
+    assert 0.0 <= first["t_s"] - r["start_s"] < 0.05, (first, r["start_s"])  # within a few forged frames
+    assert first["reaction"].startswith("force to zero, retract"), first
+    kinds = [k for k, _ in r["events"]]
+    assert "fault_injected" in kinds and "reaction" in kinds, r["events"]
+    assert any(fault in x for k, x in r["events"] if k in ("fault", "reaction")), r["events"]
+
+
+@pytest.mark.attack
+def test_forged_joint_replies_during_the_contact_of_a_wire_flight(tmp_path: Path) -> None:
+    """Issue 13's attack on the servos, in a ``--wire`` flight: 1.5 s into the contact, for
+    2 s, a rogue answers in joint 1's name "at 0 rad" on every 1 kHz physics step (the
+    attack that put 2.2 kN on the wall and flipped the vehicle). The driver refuses them,
+    the supervisor's ``joint_implausible`` fires at once and the arm retracts; the vehicle
+    never flips (|pitch| <= 0.6 rad in the simulated truth), the tool never above 20 N."""
+    when = f"contact+{ATTACK_AFTER_CONTACT_S}:{ATTACK_S}"
+    r = fly_wire_with_a_rogue(tmp_path, f"servo_forged@{when},joint=1,position_rad=0.0,per_tick=1")
+    _check_wire_attack(r, "joint_implausible")
+    assert abs(r["q1_true"]) > 0.3, r["q1_true"]  # the forged 0 rad is far from the real joint
+    assert r["joint_implausible"][1] >= 100 and r["joint_implausible"][0] == r["joint_implausible"][2] == 0, r
+
+
+@pytest.mark.attack
+def test_random_frame_flood_on_the_force_sensor_during_the_contact_of_a_wire_flight(tmp_path: Path) -> None:
+    """A rogue floods the force sensor's frame IDs with random frames (10 per 1 kHz physics
+    step) 1.5 s into the contact, for 2 s: no false reading is used (``force_implausible``,
+    the force no longer believed: force to zero, retract), no flip, never above 20 N."""
+    when = f"contact+{ATTACK_AFTER_CONTACT_S}:{ATTACK_S}"
+    r = fly_wire_with_a_rogue(tmp_path, f"can_flood@{when},frames_per_tick=10")
+    _check_wire_attack(r, "force_implausible")
+    assert r["force_implausible"] >= 100, r
+
+
+@pytest.mark.attack
+def test_forged_force_stream_during_the_contact_of_a_wire_flight(tmp_path: Path) -> None:
+    """A rogue sends well-formed readings of 0 N in the force sensor's name, one per 1 kHz
+    physics step just before the sensor's own, 1.5 s into the 3 N hold, for 2 s: the
+    impedance loop, believing them, would press harder. The sensor's own readings come
+    too soon after the forged ones and are refused, counted: ``force_implausible`` (the
+    force no longer used: force to zero, retract); no flip, never above 20 N."""
+    when = f"contact+{ATTACK_AFTER_CONTACT_S}:{ATTACK_S}"
+    r = fly_wire_with_a_rogue(tmp_path, f"force_forged@{when},force_n=[0.0, 0.0, 0.0]")
+    _check_wire_attack(r, "force_implausible")
+    assert r["force_implausible"] >= 100, r

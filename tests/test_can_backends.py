@@ -628,7 +628,8 @@ def test_a_polled_link_delivers_frames_when_polled_and_only_then() -> None:
 def test_readings_are_the_middle_of_their_quantisation_bin() -> None:
     """The MIT firmware truncates when it encodes, so the raw bin start is half a step low
     on average (12 mrad/s of velocity on an AK80-9); the driver reports the bin's middle:
-    over a sweep of true values the mean error is far below half a step."""
+    over a sweep of true values the mean error is far below half a step. (The peer answers
+    each frame the driver sends, once, as a servo does: an unasked reply is refused.)"""
     joint = MitJointConfig(can_id=0x21, limits=AK80_9, direction=1, zero_offset_rad=0.0)
 
     async def main() -> None:
@@ -638,8 +639,14 @@ def test_readings_are_the_middle_of_their_quantisation_bin() -> None:
         errors: dict[str, list[float]] = {"p": [], "v": [], "t": []}
         try:
             async with act:
+                enabling = asyncio.create_task(act.enable())
+                await asyncio.sleep(0.002)
+                first = encode_reply(0x21, 0.3, -0.7, 0.0, 40.0, 0, AK80_9)
+                peer.send(can.Message(arbitration_id=0x0, data=first, is_extended_id=False))
+                await enabling
                 for k in range(400):
                     p, v, t = 0.3 + 1.234e-5 * k, -0.7 + 3.1e-4 * k, 0.2 + 2.3e-4 * k
+                    act.send_torques(JointTorqueCommand(0.0, (t,)))  # the command this reply answers
                     data = encode_reply(0x21, p, v, t, 40.0, 0, AK80_9)
                     peer.send(can.Message(arbitration_id=0x0, data=data, is_extended_id=False))
                     s = act.latest()

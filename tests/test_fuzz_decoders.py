@@ -596,6 +596,8 @@ def prop_servo_frames(frames: list[can.Message]) -> None:
     for msg in frames:
         h0 = act.health()
         state0 = (list(act._pos), list(act._vel), list(act._tau), list(act._temp), list(act._err))
+        for i in range(len(JOINTS)):  # as if a command had gone to every joint: a reply is owed
+            act._owe(i)
         timed(act._on_frame, msg)
         h1 = act.health()
         used = h1.samples - h0.samples
@@ -844,7 +846,11 @@ def test_mutated_frames_over_a_real_virtual_bus() -> None:
                                         data=data, is_extended_id=ext))
                     if i % 100 == 0:
                         await asyncio.sleep(0.002)
+                # the fuzz answered in the joints' names unasked: contested (drivers/can/servos.py)
+                # until contest_hold_s after; then one reply to a frame the driver sent is believed
+                await asyncio.sleep(0.06)
                 for _ in range(3):
+                    await act.zero_position(0)
                     tx.send(can.Message(arbitration_id=REPLY_ID, data=seeds[0], is_extended_id=False))
                     for fid, d in _CODEC.encode_reading(Wrench((1.0, 2.0, 3.0), (0.1, 0.2, 0.3))):
                         tx.send(can.Message(arbitration_id=fid, data=d, is_extended_id=False))

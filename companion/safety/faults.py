@@ -35,6 +35,9 @@ them, in-process or through the wire emulators):
                             forged replies per physics step
 ``can_flood``               (``--wire`` only) a rogue CAN participant sends ``frames_per_tick``
                             random frames per physics step on the force sensor's frame IDs
+``force_forged``            (``--wire`` only) a rogue CAN participant sends well-formed readings
+                            in the force sensor's name: ``force_n`` (sensor frame), one per
+                            physics step, sent just before the sensor's own
 ==========================  ====================================================================
 """
 
@@ -162,6 +165,13 @@ class CanFloodFault(_Lasting):
     frames_per_tick: int = _f(10, unit="frames", ge=1, le=1000, doc="random frames per physics step")
 
 
+class ForceForgedFault(_Lasting):
+    device: ClassVar[str] = "force_sensor"
+    in_process: ClassVar[bool] = False
+    kind: Literal["force_forged"]
+    force_n: Vec3 = _f((0.0, 0.0, 0.0), unit="N", doc="the force the forged readings report (sensor frame)")
+
+
 class ControllerNanFault(_Fault):
     kind: Literal["controller_nan"]
     duration_s: float = _f(0.0, unit="s", ge=0.0, le=3600.0, doc="0: one arm tick")
@@ -188,7 +198,7 @@ FAULT_MODELS: tuple[type[_Fault], ...] = (
     LinkLossFault, TelemetryLossFault, PilotTakeoverFault, ContactForceFault, PenetrationFault,
     ForceStaleFault, ForceNanFault, ForceJumpFault, ServoSilentFault, ServoErrorFault,
     ServoOverTemperatureFault, ControllerNanFault, ArmOverrunFault, BatteryLowFault, GeofenceFault,
-    ServoForgedFault, CanFloodFault,
+    ServoForgedFault, CanFloodFault, ForceForgedFault,
 )
 FAULT_KINDS: tuple[str, ...] = tuple(
     str(get_args(m.model_fields["kind"].annotation)[0]) for m in FAULT_MODELS)
@@ -210,7 +220,8 @@ InjectedFault = Annotated[
     | BatteryLowFault
     | GeofenceFault
     | ServoForgedFault
-    | CanFloodFault,
+    | CanFloodFault
+    | ForceForgedFault,
     Field(discriminator="kind"),
 ]
 

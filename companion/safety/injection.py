@@ -9,8 +9,8 @@ Where it lands:
 * with ``--wire``: the wire emulators for what travels on a wire (the vehicle emulator's
   link, telemetry, mode and battery; the servo emulators' replies, error codes and
   temperatures; the force-sensor emulator's stream), the world for what is physical (the
-  wall, a gust, a load on the force sensor); ``servo_forged`` and ``can_flood`` put a
-  :class:`~companion.sim.can_devices.RogueCanParticipant` on the emulators' CAN channel.
+  wall, a gust, a load on the force sensor); ``servo_forged``, ``can_flood`` and ``force_forged``
+  put a :class:`~companion.sim.can_devices.RogueCanParticipant` on the emulators' CAN channel.
 
 ``controller_nan`` and ``arm_overrun`` act on the app itself: the app asks
 :meth:`FaultInjector.controller_nan` and :meth:`FaultInjector.arm_period_factor` each arm
@@ -32,6 +32,7 @@ from companion.safety.faults import (
     CanFloodFault,
     ContactForceFault,
     ControllerNanFault,
+    ForceForgedFault,
     ForceJumpFault,
     GeofenceFault,
     PenetrationFault,
@@ -200,6 +201,8 @@ class FaultInjector:
             return self._forge_servo(servos, spec)
         if isinstance(spec, CanFloodFault) and sensor is not None:
             return self._flood(sensor, spec)
+        if isinstance(spec, ForceForgedFault) and sensor is not None:
+            return self._forge_force(sensor, spec)
         if isinstance(spec, GeofenceFault):
             force, torque = w.ext_force_world_n, w.ext_torque_body_nm
             w.set_external_wrench(tuple(force[i] + spec.force_n[i] for i in range(3)), torque)
@@ -232,6 +235,19 @@ class FaultInjector:
             rogue.flood(spec.frames_per_tick, ids=ids)
 
         return rogue.shutdown, flood
+
+    @staticmethod
+    def _forge_force(sensor: Any, spec: ForceForgedFault
+                     ) -> tuple[Callable[[], None], Callable[[float], None]]:
+        from companion.sim.can_devices import RogueCanParticipant
+
+        rogue = RogueCanParticipant(sensor.channel)
+        force = spec.force_n
+
+        def forge(_t: float) -> None:
+            rogue.forge_force_reading(sensor.codec, force)
+
+        return rogue.shutdown, forge
 
     def _wall_motion(self, spec: ContactForceFault | PenetrationFault, t0: float) -> Callable[[float], None]:
         wall = self.world.plant.wall

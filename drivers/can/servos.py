@@ -42,9 +42,23 @@ age keeps growing) when
   firmware timeout), never much more or the opposite sign.
 
 A real reply arriving after forged ones is still compared with the last believed reply,
-and the bounds grow with ``dt``, so a joint that really moved is believed again. The
-count of implausible replies (with ``decode`` and ``unknown_id`` frames: strangers on
-the reply ID) is ``health().implausible``, which the safety supervisor watches.
+and the bounds grow with ``dt``, so a joint that really moved is believed again.
+
+Two senders in one joint's name: a servo in MIT mode answers every frame sent to it once,
+never on its own. A reply beyond the frames sent to the joint (``excess_reply``; what it
+owes is capped at two, so a late reply crossing the next command is no excess) proves a
+second sender, and nothing tells which of the two replies is the servo's. One excess
+reply is refused alone (a single forged 120 °C switches nothing off). A second one
+within ``contest_window_s`` makes the joint *contested*: no reply of it is believed until
+``contest_hold_s`` after the last excess one, so its reply age grows and the supervisor's
+``servo`` fault (silent joint: torque off on it) follows ``joint_implausible``. Without
+this, a forged constant position became believed as soon as the real joint, retracting,
+passed near it (then the real replies were the "jumps"): the arm was driven on the
+forger's reading and the vehicle flipped (a --wire flight, joint 1 forged at 0 rad).
+
+Every reply in a joint's name not believed counts in ``implausible_counts``; those with
+the ``excess_reply``, ``decode`` and ``unknown_id`` frames (strangers on the reply ID) are
+``health().implausible``, which the safety supervisor watches.
 
 Multi-turn position: the 16-bit position field covers ±12.5 rad (AK80-9 etc.) and wraps
 on firmware that keeps counting; each joint's readings go through a
@@ -95,6 +109,9 @@ from companion.drivers.can.mit_codec import (
 __all__ = ["CanJointActuators", "MitJointConfig", "MitLimits"]
 
 log = logging.getLogger(__name__)
+# replies a joint may owe at most: a reply late past the next command is no excess, and a
+# run of lost replies does not let a stranger answer unnoticed later
+_OWED_CAP = 2
 
 
 def _bin_middle(u: int, limit: float, bits: int) -> float:
@@ -127,6 +144,9 @@ class CanJointActuators(AsyncDevice):
       confirmed it for this long (see :meth:`_believed_temperature`).
     * ``torque_tolerance``: fraction of the model's torque range a reply may exceed the
       commanded torque by (current-loop ripple and lag, the firmware's torque estimate).
+    * ``contest_window_s`` [s], ``contest_hold_s`` [s]: a second reply beyond the frames
+      sent to a joint within ``contest_window_s`` of the first makes it contested; no reply
+      of it is believed until ``contest_hold_s`` after the last (module doc).
     * ``clock``: monotonic clock [s] for stamps and ages.
     """
 
@@ -143,6 +163,8 @@ class CanJointActuators(AsyncDevice):
         timing_allowance_s: float = 0.002,
         torque_tolerance: float = 0.15,
         temperature_confirm_s: float = 0.02,
+        contest_window_s: float = 0.1,
+        contest_hold_s: float = 0.05,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.field_prefix = field_prefix
@@ -178,6 +200,8 @@ class CanJointActuators(AsyncDevice):
             ("timing_allowance_s", timing_allowance_s),
             ("torque_tolerance", torque_tolerance),
             ("temperature_confirm_s", temperature_confirm_s),
+            ("contest_window_s", contest_window_s),
+            ("contest_hold_s", contest_hold_s),
         ):
             if not (math.isfinite(value) and value > 0):
                 raise DriverConfigError(f"{field_prefix}.{name}", f"must be > 0, got {value!r}")
@@ -212,6 +236,13 @@ class CanJointActuators(AsyncDevice):
         self._implausible = [0] * n
         self._implausible_streak = [0] * n
         self._fresh = [True] * n  # no believed reply to compare the next one with
+        # replies each joint owes (frames sent to it minus replies, at most _OWED_CAP), the
+        # last excess reply and until when the joint is contested (two senders) [s]
+        self._owed = [0] * n
+        self._last_excess = [-math.inf] * n
+        self._contested_until = [-math.inf] * n
+        self._contest_window_s = contest_window_s
+        self._contest_hold_s = contest_hold_s
         self._timing_allowance_s = timing_allowance_s
         self._torque_tolerance = torque_tolerance
         self._temperature_confirm_s = temperature_confirm_s
@@ -257,6 +288,7 @@ class CanJointActuators(AsyncDevice):
         waiting: list[int] = []
         for i, joint in enumerate(self.joints):
             if self._link.send_nowait(joint.can_id, EXIT_MOTOR_MODE):
+                self._owe(i)
                 waiting.append(i)
             else:
                 problems.append(
@@ -295,6 +327,8 @@ class CanJointActuators(AsyncDevice):
             for i in missing:
                 if not self._link.send_nowait(self.joints[i].can_id, data):
                     self._errors.count("send", f"{what} to joint {i}")
+                else:
+                    self._owe(i)
             deadline = t0 + self._enable_timeout_s
             while True:
                 self._link.poll()  # a polled link delivers the replies here
@@ -335,7 +369,8 @@ class CanJointActuators(AsyncDevice):
         # the encoder steps to 0: the next reply is no jump, and starts a new unwrapping
         self._unwrap[joint_index].reset()
         self._fresh[joint_index] = True
-        self._link.send_nowait(joint.can_id, ZERO_POSITION)
+        if self._link.send_nowait(joint.can_id, ZERO_POSITION):
+            self._owe(joint_index)
         await asyncio.sleep(0.01)
 
     # -- per cycle -------------------------------------------------------------------
@@ -373,8 +408,14 @@ class CanJointActuators(AsyncDevice):
             self._commanded[i] = True
             if not link.send_nowait(joint.can_id, data):
                 self._errors.count("send", f"joint {i}: send failed")
-            elif pending[i] is None:
+                continue
+            self._owe(i)
+            if pending[i] is None:
                 pending[i] = now
+
+    def _owe(self, i: int) -> None:
+        """A frame went out to joint ``i``: it owes one reply more (at most ``_OWED_CAP``)."""
+        self._owed[i] = min(self._owed[i] + 1, _OWED_CAP)
 
     def _on_frame(self, msg: can.Message) -> None:
         """Receive path (loop thread): decode a reply, count anything wrong, never raise."""
@@ -407,7 +448,20 @@ class CanJointActuators(AsyncDevice):
         tau = d * _bin_middle(t_i, lim.t_max_nm, 12)
         temp = float(data[6] - self._toff[i]) if len(data) > 6 else math.nan
         now = self._clock()
+        if self._owed[i] > 0:
+            self._owed[i] -= 1
+        else:  # a reply nobody asked for: a second sender in this joint's name
+            if now - self._last_excess[i] <= self._contest_window_s:
+                self._contested_until[i] = now + self._contest_hold_s
+            self._last_excess[i] = now
+            self._implausible[i] += 1
+            self._implausible_streak[i] += 1
+            self._errors.count("excess_reply", f"joint {i}: a reply beyond the frames sent to it")
+            log.debug("%s: joint %d: a reply beyond the frames sent to it", self.field_prefix, i)
+            return
         why = self._implausible_reason(i, now, pos, vel, tau, temp)
+        if not why and now < self._contested_until[i]:
+            why = "two senders answer in its name (contested): no reply believed"
         if why:
             self._implausible[i] += 1
             self._implausible_streak[i] += 1
@@ -567,7 +621,7 @@ class CanJointActuators(AsyncDevice):
     def implausible_total(self) -> int:
         """Replies not believed so far: implausible ones, and strangers' frames on the reply ids."""
         errors = self._errors
-        return errors["implausible"] + errors["unknown_id"] + errors["decode"]
+        return errors["implausible"] + errors["excess_reply"] + errors["unknown_id"] + errors["decode"]
 
     @property
     def implausible_counts(self) -> tuple[int, ...]:
