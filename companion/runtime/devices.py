@@ -191,6 +191,10 @@ def _dbc_path(dbc: str) -> Path:
     return path
 
 
+# the force-sensor emulator's output rate with --wire, and what its driver is told [Hz]
+WIRE_FORCE_RATE_HZ = 1000.0
+
+
 def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     """Devices for ``profile``; ``wire`` routes simulated devices through the wire emulators."""
     d = profile.devices
@@ -310,13 +314,15 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         from companion.sim.can_devices import ForceSensorEmulator
 
         dbc = _dbc_path("config/can/robotous_rft.dbc")
-        force_emulator = ForceSensorEmulator(channel, sim_world.wrench_port, dbc, rate_hz=1000.0,
+        force_emulator = ForceSensorEmulator(channel, sim_world.wrench_port, dbc, rate_hz=WIRE_FORCE_RATE_HZ,
                                              clock=lambda: sim_world.t_s)
         emulators["force_sensor"] = force_emulator
         lockstep.append(force_emulator)
         stop.append(_device_stop(force_emulator))
+        # the driver knows the rate, as onboard (devices.force_sensor.rate_hz): a reading
+        # sooner than half a period after the last is someone else's
         force = CanForceSensor(CanBusConfig("virtual", channel, polled=True), dbc, "devices.force_sensor",
-                               clock=world_clock)
+                               rate_hz=WIRE_FORCE_RATE_HZ, clock=world_clock)
         description["force_sensor"] = "CAN driver <-> force-sensor emulator on a virtual bus"
     else:
         assert isinstance(d.force_sensor, CanForceDevice)
