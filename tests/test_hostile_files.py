@@ -99,6 +99,8 @@ def assert_refused(outcome: Outcome, names: str) -> str:
     assert names in line, line
     assert outcome.cpu_s <= MAX_CPU_S, f"{outcome.cpu_s:.1f} s of CPU"
     assert outcome.rss_mb <= MAX_RSS_MB, f"peak {outcome.rss_mb:.0f} MB"
+    print(f"refused: exit {outcome.rc}, {outcome.cpu_s:.2f} s CPU, peak {outcome.rss_mb:.0f} MB, "
+          f"{len(line)} chars: {line[:160]}")  # the figures of the report (pytest -s)
     return line
 
 
