@@ -533,6 +533,7 @@ def _check_wire_attack(r: dict[str, Any], fault: str) -> None:
     assert len(injected) == 1 and abs(injected[0]["t_s"] - r["start_s"]) <= 0.002, (injected, r["start_s"])
     # the simulated truth: no flip, no blow on the wall
     assert r["pitch"] <= 0.6 and r["roll"] <= 0.6 and r["force"] <= 20.0, r
+    assert summary["reactions"], f"nothing reacted to the attack ({fault} expected)"
     first = summary["reactions"][0]
     assert first["fault"] == fault, summary["reactions"]
     assert 0.0 <= first["t_s"] - r["start_s"] < 0.05, (first, r["start_s"])  # within a few forged frames

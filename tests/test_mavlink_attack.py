@@ -418,6 +418,7 @@ def test_forged_attitude_and_position_during_the_contact_of_a_wire_flight(tmp_pa
     # the simulated truth: no flip, no blow on the wall
     assert r["pitch"] <= 0.6 and r["roll"] <= 0.6 and r["force"] <= 20.0, r
     # the fault fired within the first forged frames and its reaction is in the summary and the log
+    assert summary["reactions"], "nothing reacted to the attack"
     first = summary["reactions"][0]
     assert first["fault"] == "telemetry_implausible", summary["reactions"]
     assert 0.0 <= first["t_s"] - r["start_s"] < 0.1, (first, r["start_s"])
