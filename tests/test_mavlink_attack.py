@@ -9,7 +9,10 @@ Marker ``attack`` (``python -m pytest -m attack``); outside the default run.
   (a compromised router, a spoofed source): refused by the plausibility gate, counted,
   and the supervisor's ``telemetry_implausible`` fault fires;
 * with signing on, a stranger sending the autopilot unsigned, wrong-key and replayed
-  disarms and zero-thrust setpoints: all refused and counted, the vehicle flies on.
+  disarms and zero-thrust setpoints: all refused and counted, the vehicle flies on;
+* the app with ``--wire`` pressing 3 N on the wall, forged ATTITUDE / LOCAL_POSITION_NED
+  during the contact, paced on the simulated world's clock (a few minutes on a loaded
+  machine): no flip, no blow on the wall, ``telemetry_implausible`` and its hold.
 """
 
 from __future__ import annotations
