@@ -10,7 +10,13 @@ Structure (Section 4.1, "decoupled by virtual control variables"):
    along -x; Eq. 10). At hover this gives exactly ``theta_d = atan(F_desired / (m g))``
    (Eq. 12). While the tool presses on the wall (``PlatformReference.in_contact``) x can run
    on its own, gentler gains (``PlatformGains.contact_x``): the pitch is then scheduled by
-   Eq. 12 and x only trims slow drift, which a mounted arm absorbs kinematically.
+   Eq. 12 and x only trims slow drift, which a mounted arm absorbs kinematically. The
+   switch between the two x laws is bumpless (``PlatformGains.gain_handover_s``): both
+   laws run and their outputs are blended, ``a = w a_new + (1 - w) a_old`` with ``w`` a
+   quintic from 0 to 1 over the hand-over time (the classic bumpless transfer of gain
+   scheduling, e.g. Astrom & Hagglund, *Advanced PID Control*, 2006, Sec. 3.5). At once,
+   the free-flight gains on an error the contact gains let build up (the platform pushed
+   back 25 mm by an unknown stiffer wall) stepped the pitch setpoint to its limit.
 2. Virtual controls to thrust and desired attitude, inverting Eq. 3:
    ``theta_d = atan2(a_f, a_z + g)``, ``phi_d = atan2(-a_l, sqrt(a_f^2 + (a_z + g)^2))``
    with ``(a_f, a_l)`` the horizontal command in the yaw frame, and
@@ -150,6 +156,7 @@ class PlatformGains:
     max_horizontal_acc_m_s2: float = 4.0  # bound of the x/y virtual controls
     vertical_acc_range_m_s2: tuple[float, float] = (4.0, 6.0)  # largest descent / climb acceleration
     contact_x: AxisGains | None = None  # x gains while pressing on the wall (None: ``x``)
+    gain_handover_s: float = 0.0  # x law switches blended over this [s] (0: at once)
 
 
 @dataclass(frozen=True, slots=True)
@@ -222,6 +229,10 @@ class PlatformController:
         self._att_laws = _axis_laws((gains.roll, gains.pitch, gains.yaw))
         contact_x = gains.contact_x
         self._contact_x_law = None if contact_x is None else AxisLaw(contact_x.surface, contact_x.reaching)
+        # x law hand-over: the law in force, the one it replaces and the blend's progress [0, 1]
+        self._x_law: AxisLaw = self._pos_laws[0]
+        self._x_law_old: AxisLaw | None = None
+        self._x_blend = 1.0
         self._pos_bank: RBFBank | None = None
         self._att_bank: RBFBank | None = None
         if variant is not ControllerVariant.NGFTSMC:
@@ -259,9 +270,8 @@ class PlatformController:
         p_d, v_d, a_d = ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2
         e0, e1, e2 = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
         ed0, ed1, ed2 = v[0] - v_d[0], v[1] - v_d[1], v[2] - v_d[2]
-        law_x, law_y, law_z = self._pos_laws
-        if ref.in_contact and self._contact_x_law is not None:
-            law_x = self._contact_x_law
+        _, law_y, law_z = self._pos_laws
+        law_x = self._select_x_law(dt, ref.in_contact)
         s0, _, acc_r0, k0 = law_x.terms(e0, ed0, 0.0, a_d[0])
         s1, _, acc_r1, k1 = law_y.terms(e1, ed1, 0.0, a_d[1])
         s2, _, acc_r2, k2 = law_z.terms(e2, ed2, 0.0, a_d[2])
@@ -269,6 +279,14 @@ class PlatformController:
             acc0, acc1, acc2 = -k0, -k1, -k2
         else:
             acc0, acc1, acc2 = acc_r0 - k0, acc_r1 - k1, acc_r2 - k2
+        old = self._x_law_old
+        if old is not None:  # bumpless hand-over: blend with the law being replaced
+            w = self._x_blend
+            w = w * w * w * (10.0 + w * (-15.0 + 6.0 * w))  # quintic smoothstep
+            so, _, acc_ro, ko = old.terms(e0, ed0, 0.0, a_d[0])
+            acc_old = -ko if paper else acc_ro - ko
+            acc0 = w * acc0 + (1.0 - w) * acc_old
+            s0 = w * s0 + (1.0 - w) * so
         acc0 += ref.contact_force_n / m  # Eq. 10-12: hold the wall's reaction
 
         thrust_net = 0.0
@@ -317,6 +335,26 @@ class PlatformController:
             return PlatformCommand(thrust, (0.0, 0.0, 0.0), att_d, (s0, s1, s2, 0.0, 0.0, 0.0))
         torque, s_att = self._attitude(dt, att_d, state, paper, ref.torque_feedforward_nm)
         return PlatformCommand(thrust, torque, att_d, (s0, s1, s2, *s_att))
+
+    def _select_x_law(self, dt: float, in_contact: bool) -> AxisLaw:
+        """The x law for this step (contact or free flight), starting or advancing a hand-over
+        blend when it changes (``gain_handover_s``). A switch back during a blend reverses it
+        from where it is (``w -> 1 - w``), so the blended output stays continuous."""
+        target = self._contact_x_law if in_contact and self._contact_x_law is not None else self._pos_laws[0]
+        handover = self.gains.gain_handover_s
+        if target is not self._x_law:
+            if handover > 0.0:
+                if self._x_law_old is target:
+                    self._x_blend = 1.0 - self._x_blend
+                else:
+                    self._x_blend = 0.0
+                self._x_law_old = self._x_law
+            self._x_law = target
+        elif self._x_law_old is not None:
+            self._x_blend = min(1.0, self._x_blend + dt / handover)
+            if self._x_blend >= 1.0:
+                self._x_law_old = None
+        return target
 
     def _desired_attitude_rate(self, dt: float, att_d: Triple) -> list[float]:
         """Filtered finite difference of the desired attitude [rad/s]."""

@@ -40,6 +40,7 @@ from companion.control.platform_controller import (
     arm_reaction_pitch_torque_nm,
 )
 from companion.control.state_predictor import PosePredictor, arm_com_offset
+from companion.control.wall_estimator import ContactWallTracker
 
 Triple = tuple[float, float, float]
 
@@ -105,6 +106,7 @@ class VehicleController:
         autopilot_attitude_zeta: float = 0.85,
         joint_command_delay_ticks: int = 0,
         hold_in_body_frame: bool = False,
+        wall_tracker: ContactWallTracker | None = None,
     ) -> None:
         """``max_torque_nm``: rotor torque limits for :meth:`rotor_torque` [N m].
         ``predictor``: latency compensation for :meth:`estimate` (None: pass-through).
@@ -125,7 +127,12 @@ class VehicleController:
         :meth:`predict_joints` integrates the measured joints one period ahead under the
         torque still acting, and :meth:`rotor_torque` cancels the reaction of that torque.
         ``hold_in_body_frame``: a joint-space hold (:meth:`arm_joint_step` with a constant
-        reference) measures link 1 from the body axis instead of the true vertical."""
+        reference) measures link 1 from the body axis instead of the true vertical.
+        ``wall_tracker``: find the wall online in contact (:meth:`arm_contact_step`): its
+        position and stiffness from the tool's WORLD x (the pose's arm base plus the
+        kinematics) and the force, so the platform's motion is not read as the wall's;
+        the stiffness estimate replaces ``wall_stiffness_n_m`` in the impedance target and
+        in :meth:`wall_distance`. None: the wall of the :class:`ContactTarget` and ``k_t``."""
         self.platform = platform
         self.arm = arm
         self.impedance = impedance
@@ -153,6 +160,8 @@ class VehicleController:
         self.joint_command_delay_ticks = joint_command_delay_ticks
         self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
         self.hold_in_body_frame = hold_in_body_frame
+        self.wall_tracker = wall_tracker
+        self.wall_stiffness_estimate_n_m: float | None = None  # the tracker's k_hat (None: k_t)
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float | None,
                  platform_torque_nm: Triple | None, contact_force_n: float = 0.0,
@@ -318,13 +327,24 @@ class VehicleController:
         self, dt: float, pose: Pose, q: Triple, qd: Triple, force_n: float, target: ContactTarget
     ) -> ArmCommand:
         """Impedance outer loop (Eqs. 33-40) and task-space inner loop (Eqs. 41-49)."""
+        tracker = self.wall_tracker
         if not self.in_contact:
             self.impedance.reset()
+            if tracker is not None:
+                tracker.reset(target.wall_x_m)
             self.in_contact = True
         ql, qdl = self.level_joints(pose, q, qd)
-        _, base_vx = self.base_x(pose)
-        wall = self.wall_distance(dt, pose, ql, force_n, target.wall_x_m)
-        x_d, xd_d, xdd_d = self.impedance.step(wall, target.force_n, target.force_rate_n_s, force_n)
+        base_x, base_vx = self.base_x(pose)
+        wall_x_m, stiffness = target.wall_x_m, None
+        if tracker is not None:
+            # in the world frame: the wall stays put while the platform moves
+            tool_world = base_x + self.arm.kinematics.forward(ql)[0]
+            est = tracker.update(dt, force_n, target.force_n, target.force_rate_n_s, tool_world)
+            wall_x_m, stiffness = est.wall_x_m, est.stiffness_n_m
+            self.wall_stiffness_estimate_n_m = stiffness
+        wall = self.wall_distance(dt, pose, ql, force_n, wall_x_m)
+        x_d, xd_d, xdd_d = self.impedance.step(wall, target.force_n, target.force_rate_n_s, force_n,
+                                               stiffness)
         eta = (x_d, target.z_m, target.phi_rad)
         ref = ArmReference(ArmSpace.TASK, eta, (xd_d - base_vx, 0.0, 0.0), (xdd_d, 0.0, 0.0))
         cmd = self.arm.step(dt, ref, ArmMeasurement(ql, qdl, force_n))
@@ -343,7 +363,8 @@ class VehicleController:
         if self.contact_wall_bandwidth_hz <= 0.0:
             return from_pose
         if force_n > self.contact_wall_min_force_n:
-            from_contact = self.arm.kinematics.forward(q_level)[0] - force_n / self.wall_stiffness_n_m
+            k_wall = self.wall_stiffness_estimate_n_m or self.wall_stiffness_n_m
+            from_contact = self.arm.kinematics.forward(q_level)[0] - force_n / k_wall
             a = 1.0 - math.exp(-2.0 * math.pi * self.contact_wall_bandwidth_hz * dt)
             self._wall_correction_m += a * (from_contact - from_pose - self._wall_correction_m)
         return from_pose + self._wall_correction_m

@@ -232,6 +232,9 @@ class PlatformControl(PlatformAxes):
     contact_x: AxisCfg | None = Field(
         None, description="x gains while the tool presses on the wall (coupled); null = x gains [as x]",
     )
+    gain_handover_s: float = _f(
+        0.0, unit="s", ge=0.0, le=10.0,
+        doc="a switch between the x and contact_x gains is blended over this (0 = at once)")
     output_mode: Literal["attitude", "thrust_torque"] = "thrust_torque"
     max_tilt_rad: float = _f(unit="rad", gt=0.0, le=0.8)
     paper_gains: PlatformAxes

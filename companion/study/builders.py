@@ -108,6 +108,7 @@ def build_platform_controller(
         max_tilt_rad=profile.platform.max_tilt_rad, thrust_range_n=(0.0, v.max_thrust_n),
         torque_limit_nm=v.max_torque_nm,
         contact_x=None if profile.platform.contact_x is None else axis_gains(profile.platform.contact_x),
+        gain_handover_s=profile.platform.gain_handover_s,
     )
     pc = profile.platform
     network = _platform_network(pc.paper_network if variant is ControllerVariant.RBFNN_PAPER else pc.network)
@@ -173,9 +174,11 @@ def build_wall_tracker(profile: ControlProfile) -> ContactWallTracker | None:
     return ContactWallTracker(cfg, imp.stiffness_n_m)
 
 
-def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVariant) -> VehicleController:
+def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVariant,
+                             wall_tracker: ContactWallTracker | None = None) -> VehicleController:
     """Platform and arm laws with their coupling (companion.control.vehicle_controller), and the pose
-    predictor when ``estimation.enabled``."""
+    predictor when ``estimation.enabled``. ``wall_tracker``: the wall found online in contact
+    (the coupled study passes :func:`build_wall_tracker`; the app finds it in its mission)."""
     v = profile.vehicle
     est = profile.estimation
     predictor = None
@@ -196,6 +199,7 @@ def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVari
         autopilot_attitude_zeta=est.autopilot_attitude_zeta,
         joint_command_delay_ticks=est.joint_command_delay_ticks if est.enabled else 0,
         hold_in_body_frame=profile.arm.hold_frame == "body",
+        wall_tracker=wall_tracker,
     )
 
 

@@ -371,7 +371,7 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     wall = _true_wall(profile, wall_x_world)
     plant = CoupledPlant(quad_params, arm_params, mount_offset_body_m=mount, wall=wall,
                          q0=sc.approach.start_joints_rad, position_m=sc.flight.start_position_m, ground=False)
-    vc = builders.build_vehicle_controller(profile, variant)
+    vc = builders.build_vehicle_controller(profile, variant, builders.build_wall_tracker(profile))
     arm = _ArmLoop(profile, variant)  # reference generation (approach trajectory, IK for records)
     force_sensor, pose_sensor, encoders = _sensors(profile, sc.seed)
     dist_force, dist_torque, dist_joint = _disturbances(profile, sc.seed)
