@@ -20,6 +20,11 @@ platform:
   y: *xy
   # x gains while the tool presses on the wall (coupled scenarios set them); null = x gains
   contact_x: null
+  # a switch between the x and contact_x gains is blended over this [s] (bumpless; 0 = at
+  # once). Longer than both x loops' time constants (1/5 s, 1/20 s): switched at once, the
+  # free-flight gains on the 25 mm the contact gains had let an unknown stiffer wall push
+  # the platform back stepped the pitch setpoint to its limit.
+  gain_handover_s: 1.0
   z:            # lambda = kappa = 80 /s
     surface: {alpha1: 42.0, beta1: 2.0, mu1: 3, nu1: 5, eps: 0.001}
     reaching: {alpha2: 10.0, beta2: 2.0, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.8, boundary_layer: 0.02}

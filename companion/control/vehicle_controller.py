@@ -328,17 +328,21 @@ class VehicleController:
     ) -> ArmCommand:
         """Impedance outer loop (Eqs. 33-40) and task-space inner loop (Eqs. 41-49)."""
         tracker = self.wall_tracker
+        ql, qdl = self.level_joints(pose, q, qd)
+        base_x, base_vx = self.base_x(pose)
+        # in the world frame: the wall stays put while the platform moves
+        tool_world = base_x + self.arm.kinematics.forward(ql)[0] if tracker is not None else math.nan
         if not self.in_contact:
             self.impedance.reset()
             if tracker is not None:
-                tracker.reset(target.wall_x_m)
+                # the search starts where the tool is, not at the assumed wall: the tool's
+                # reference then starts at the tool (no step at the hand-over from the
+                # approach; the platform's pitch alone moves the arm base ~0.1 mm/mrad)
+                # and advances at the search speed until the wall is touched
+                tracker.reset(tool_world)
             self.in_contact = True
-        ql, qdl = self.level_joints(pose, q, qd)
-        base_x, base_vx = self.base_x(pose)
         wall_x_m, stiffness = target.wall_x_m, None
         if tracker is not None:
-            # in the world frame: the wall stays put while the platform moves
-            tool_world = base_x + self.arm.kinematics.forward(ql)[0]
             est = tracker.update(dt, force_n, target.force_n, target.force_rate_n_s, tool_world)
             wall_x_m, stiffness = est.wall_x_m, est.stiffness_n_m
             self.wall_stiffness_estimate_n_m = stiffness

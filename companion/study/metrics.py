@@ -30,6 +30,10 @@ def compute_metrics(profile: StudyProfile, columns: dict[str, np.ndarray]) -> di
       the hold phase ``[contact.ramp_end_s, contact.hold_end_s]``.
     * ``position_error_rms_m`` and ``attitude_error_rms_rad``: platform, once hovering
       (from ``flight.end_s``); attitude against the controller's desired attitude.
+    * ``position_error_peak_m``: the platform's largest distance from its setpoint once
+      hovering [m]; ``attitude_setpoint_step_peak_rad``: ``roll`` and ``pitch``, the largest
+      change of the desired angle from one platform period to the next once hovering [rad]
+      (a gain or phase hand-over that is not bumpless shows here as a step).
     * ``joint_error_rms_rad``, ``ee_error_rms_m``: arm, whole run (in task space the joint
       reference is the inverse kinematics of the task reference).
     * ``joint_torque_chatter_nm``: RMS of the step-to-step change of the joint torques
@@ -59,6 +63,8 @@ def compute_metrics(profile: StudyProfile, columns: dict[str, np.ndarray]) -> di
         "joint_torque_chatter_nm": None,
         "torque_step_rms_nm": None,
         "force_peak_n": None,
+        "position_error_peak_m": None,
+        "attitude_setpoint_step_peak_rad": None,
         "release": None,
         "diverged": False,
         "diverged_at_s": None,
@@ -102,6 +108,12 @@ def compute_metrics(profile: StudyProfile, columns: dict[str, np.ndarray]) -> di
             att_err[a] = _rms(((d + math.pi) % (2 * math.pi) - math.pi)[hover])
         out["attitude_error_rms_rad"] = att_err
         pos_err = np.sqrt(sum((c[a] - c[f"{a}_d"]) ** 2 for a in ("x", "y", "z")))
+        hovering = pos_err[hover]
+        out["position_error_peak_m"] = float(np.nanmax(hovering)) if hovering.size else math.nan
+        out["attitude_setpoint_step_peak_rad"] = {
+            a: float(np.nanmax(np.abs(np.diff(c[f"{a}_d"][hover])))) if hover.sum() > 1 else math.nan
+            for a in ("roll", "pitch")
+        }
         bad = ~np.isfinite(pos_err) | (pos_err > DIVERGED_POSITION_ERROR_M)
         if bad.any():
             first_bad.append(float(c["t"][np.argmax(bad)]))

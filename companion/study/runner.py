@@ -354,7 +354,10 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     the arm step, and :meth:`~VehicleController.rotor_torque` (the arm's reaction cancelled
     in the rotor torques in the same cycle the joint torques are sent: a platform period
     late, the stale joint-1 torque acts as negative pitch damping). Per platform period:
-    the platform law (Eq. 12 from the DESIRED force; ``platform.contact_x`` while pressing).
+    the platform law (Eq. 12 from the DESIRED force; ``platform.contact_x`` while pressing,
+    ramp to the end of the release, handed over as ``platform.gain_handover_s`` says).
+    In contact the wall is found online (``arm.wall_tracker``, in the world frame: see
+    ``VehicleController``).
     """
     sc = profile.scenario
     assert sc.approach is not None and sc.flight is not None
@@ -393,7 +396,10 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     fm = 0.0
     pose = _pose(pose_sensor.measure(0.0, plant.position_m, plant.attitude_rad, plant.velocity_m_s,
                                      plant.euler_rate_rad_s))
-    pressing = (sc.contact.ramp_start_s, sc.contact.hold_end_s)
+    # the tool is on the wall from the ramp until the release has ended (as the app's
+    # contact phase, release included): the platform's x runs on its contact gains then
+    release_end = sc.contact.release_end_s
+    pressing = (sc.contact.ramp_start_s, sc.contact.hold_end_s if release_end is None else release_end)
     target = sc.approach.target
     report_every = max(1, steps // 100)
     with _stops_on_divergence():
