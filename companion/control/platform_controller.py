@@ -14,9 +14,11 @@ Structure (Section 4.1, "decoupled by virtual control variables"):
    switch between the two x laws is bumpless (``PlatformGains.gain_handover_s``): both
    laws run and their outputs are blended, ``a = w a_new + (1 - w) a_old`` with ``w`` a
    quintic from 0 to 1 over the hand-over time (the classic bumpless transfer of gain
-   scheduling, e.g. Astrom & Hagglund, *Advanced PID Control*, 2006, Sec. 3.5). At once,
-   the free-flight gains on an error the contact gains let build up (the platform pushed
-   back 25 mm by an unknown stiffer wall) stepped the pitch setpoint to its limit.
+   scheduling, e.g. Astrom & Hagglund, *Advanced PID Control*, 2006, Sec. 3.5), and the
+   new law's reference starts on the platform and returns to the setpoint along a quintic
+   over the same time. At once, the free-flight gains on an error the contact gains let
+   build up (the platform pushed back 25 mm by an unknown stiffer wall) stepped the pitch
+   setpoint to its limit.
 2. Virtual controls to thrust and desired attitude, inverting Eq. 3:
    ``theta_d = atan2(a_f, a_z + g)``, ``phi_d = atan2(-a_l, sqrt(a_f^2 + (a_z + g)^2))``
    with ``(a_f, a_l)`` the horizontal command in the yaw frame, and
@@ -46,6 +48,7 @@ import numpy as np
 
 from companion.control.rbf_network import AdaptationGains, RBFBank, diagonal_centres
 from companion.control.sliding_mode import AxisLaw, ReachingGains, SurfaceGains, sig_power_slope
+from companion.control.trajectory import quintic_blend
 from companion.control.variants import ControllerVariant
 
 Triple = tuple[float, float, float]
@@ -229,10 +232,13 @@ class PlatformController:
         self._att_laws = _axis_laws((gains.roll, gains.pitch, gains.yaw))
         contact_x = gains.contact_x
         self._contact_x_law = None if contact_x is None else AxisLaw(contact_x.surface, contact_x.reaching)
-        # x law hand-over: the law in force, the one it replaces and the blend's progress [0, 1]
+        # x law hand-over: the law in force and the one it replaces, the blend's progress
+        # [0, 1], and each law's reference shift (x error at its start [m], progress [0, 1])
         self._x_law: AxisLaw = self._pos_laws[0]
         self._x_law_old: AxisLaw | None = None
         self._x_blend = 1.0
+        self._x_shift = (0.0, 1.0)
+        self._x_shift_old = (0.0, 1.0)
         self._pos_bank: RBFBank | None = None
         self._att_bank: RBFBank | None = None
         if variant is not ControllerVariant.NGFTSMC:
@@ -271,8 +277,9 @@ class PlatformController:
         e0, e1, e2 = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
         ed0, ed1, ed2 = v[0] - v_d[0], v[1] - v_d[1], v[2] - v_d[2]
         _, law_y, law_z = self._pos_laws
-        law_x = self._select_x_law(dt, ref.in_contact)
-        s0, _, acc_r0, k0 = law_x.terms(e0, ed0, 0.0, a_d[0])
+        law_x = self._select_x_law(dt, ref.in_contact, e0)
+        sh, sh_rate, sh_acc = self._shift_value(self._x_shift)
+        s0, _, acc_r0, k0 = law_x.terms(e0 - sh, ed0 - sh_rate, 0.0, a_d[0] + sh_acc)
         s1, _, acc_r1, k1 = law_y.terms(e1, ed1, 0.0, a_d[1])
         s2, _, acc_r2, k2 = law_z.terms(e2, ed2, 0.0, a_d[2])
         if paper:  # the network supplies the equivalent control below
@@ -283,7 +290,8 @@ class PlatformController:
         if old is not None:  # bumpless hand-over: blend with the law being replaced
             w = self._x_blend
             w = w * w * w * (10.0 + w * (-15.0 + 6.0 * w))  # quintic smoothstep
-            so, _, acc_ro, ko = old.terms(e0, ed0, 0.0, a_d[0])
+            sh, sh_rate, sh_acc = self._shift_value(self._x_shift_old)
+            so, _, acc_ro, ko = old.terms(e0 - sh, ed0 - sh_rate, 0.0, a_d[0] + sh_acc)
             acc_old = -ko if paper else acc_ro - ko
             acc0 = w * acc0 + (1.0 - w) * acc_old
             s0 = w * s0 + (1.0 - w) * so
@@ -336,25 +344,52 @@ class PlatformController:
         torque, s_att = self._attitude(dt, att_d, state, paper, ref.torque_feedforward_nm)
         return PlatformCommand(thrust, torque, att_d, (s0, s1, s2, *s_att))
 
-    def _select_x_law(self, dt: float, in_contact: bool) -> AxisLaw:
-        """The x law for this step (contact or free flight), starting or advancing a hand-over
-        blend when it changes (``gain_handover_s``). A switch back during a blend reverses it
-        from where it is (``w -> 1 - w``), so the blended output stays continuous."""
+    def _select_x_law(self, dt: float, in_contact: bool, x_error_m: float) -> AxisLaw:
+        """The x law for this step (contact or free flight). When it changes, with
+        ``gain_handover_s`` > 0, the law it replaces keeps running and the outputs are
+        blended (see the module docstring), and the new law starts on a reference shifted
+        onto the platform (:meth:`_shift_value`). A switch back during a hand-over swaps
+        the two laws with their shifts (``w -> 1 - w``), so the output stays continuous."""
         target = self._contact_x_law if in_contact and self._contact_x_law is not None else self._pos_laws[0]
         handover = self.gains.gain_handover_s
         if target is not self._x_law:
             if handover > 0.0:
                 if self._x_law_old is target:
                     self._x_blend = 1.0 - self._x_blend
+                    self._x_shift, self._x_shift_old = self._x_shift_old, self._x_shift
                 else:
                     self._x_blend = 0.0
+                    self._x_shift_old = self._x_shift
+                    self._x_shift = (x_error_m, 0.0)
                 self._x_law_old = self._x_law
             self._x_law = target
-        elif self._x_law_old is not None:
-            self._x_blend = min(1.0, self._x_blend + dt / handover)
-            if self._x_blend >= 1.0:
-                self._x_law_old = None
+            return target
+        if handover > 0.0:
+            step = dt / handover
+            if self._x_law_old is not None:
+                self._x_blend = min(1.0, self._x_blend + step)
+                if self._x_blend >= 1.0:
+                    self._x_law_old = None
+            e0, p = self._x_shift
+            if p < 1.0:
+                self._x_shift = (e0, min(1.0, p + step))
+            e0, p = self._x_shift_old
+            if p < 1.0:
+                self._x_shift_old = (e0, min(1.0, p + step))
         return target
+
+    def _shift_value(self, shift: tuple[float, float]) -> tuple[float, float, float]:
+        """A hand-over's reference shift [m], its rate [m/s] and acceleration [m/s^2]:
+        ``e_0 (1 - b)`` with ``b`` the quintic over ``gain_handover_s`` (``e_0`` the x error
+        when the law took over). The new law starts with no position error and brings the
+        platform back to its setpoint along the quintic instead of by its own step response
+        (the free-flight gains on 30 mm: 1.5 m/s^2, the tilt limit with the contact pitch)."""
+        e0, p = shift
+        if p >= 1.0 or e0 == 0.0:
+            return 0.0, 0.0, 0.0
+        duration = self.gains.gain_handover_s
+        b, bd, bdd = quintic_blend(p * duration, 0.0, duration)
+        return e0 * (1.0 - b), -e0 * bd, -e0 * bdd
 
     def _desired_attitude_rate(self, dt: float, att_d: Triple) -> list[float]:
         """Filtered finite difference of the desired attitude [rad/s]."""
