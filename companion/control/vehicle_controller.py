@@ -14,6 +14,10 @@ a stiff wall asks for, so this module adds what the companion knows about the co
   cancelled in the rotor torques (``thrust_torque`` mode): :meth:`VehicleController.rotor_torque`,
   to be called every ARM period with the platform law's torques (a platform period late
   the stale copy of the joint-1 torque acts as negative pitch damping);
+* optional online wall (``wall_tracker``, :class:`~companion.control.wall_estimator.ContactWallTracker`):
+  position and stiffness from the tool's world x and the force, so the impedance loop
+  does not depend on knowing the wall (a 10x stiffer wall than assumed left 0.44 N of
+  static error, whose push drove the platform 25 mm back and the arm to full stretch);
 * optional latency compensation of the measured pose (:meth:`VehicleController.estimate`,
   a :class:`~companion.control.state_predictor.PosePredictor`): attitude and rates are
   integrated forward through their latency with the commanded body torques, position and
