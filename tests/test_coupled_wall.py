@@ -43,6 +43,15 @@ scenario:
     return path
 
 
+def _hold_end_scenario(tmp_path: Path) -> Path:
+    """The short coupled run with no release: the tool still presses 5 N when the hold ends
+    at 5 s and the platform's x gains hand over from ``contact_x`` to ``x``."""
+    path = tmp_path / "short-hold-end.yaml"
+    path.write_text(_short_coupled(tmp_path).read_text().replace("release_end_s: 6.0", "release_end_s: null")
+                    .replace("name: short-coupled", "name: short-hold-end"))
+    return path
+
+
 def _assert_stiff_wall_run(m: dict[str, object], hold_bound_n: float) -> None:
     assert m["diverged"] is False, m["diverged_at_s"]
     assert m["force_peak_n"] <= 10.0  # type: ignore[operator]  # the issue: no spike above 10 N
@@ -118,6 +127,36 @@ def test_short_coupled_run_on_a_ten_times_stiffer_wall(tmp_path: Path) -> None:
     _assert_stiff_wall_run(m, hold_bound_n=0.01)
     # no step of the pitch setpoint at the approach's end, the contact's start or its end
     assert m["attitude_setpoint_step_peak_rad"]["pitch"] < 0.01
+
+
+def _hold_end_run(tmp_path: Path, handover_s: float) -> tuple[dict[str, object], float]:
+    """The hold ends while pressing on the 10x wall with the tracker off (the old loop: the
+    platform pushed ~24 mm back by 0.45 N of static error); returns the metrics and the
+    largest pitch setpoint step over the second after the hold's end, the hand-over [rad]
+    (after it the free-flight x gains pressing on the stiff wall step the pitch setpoint by
+    up to 10 mrad: neither the study nor the app keeps them while the tool is on the wall)."""
+    sets = [STIFF_WALL, "arm.wall_tracker.enabled=false", f"platform.gain_handover_s={handover_s}"]
+    profile = load_study_profile(str(_hold_end_scenario(tmp_path)), sets)
+    result = run_study(profile, "ngftsmc")
+    t, pitch_d = result.columns["platform.t"], result.columns["platform.pitch_d"]
+    hold_end = profile.scenario.contact.hold_end_s
+    near = (t[1:] >= hold_end - 0.01) & (t[1:] <= hold_end + 1.0)
+    return result.metrics, float(np.nanmax(np.abs(np.diff(pitch_d))[near]))
+
+
+def test_hold_end_hand_over_while_pressing_on_a_stiff_wall(tmp_path: Path) -> None:
+    m, step = _hold_end_run(tmp_path, 1.0)
+    assert m["position_error_peak_m"] > 0.015  # type: ignore[operator]  # the platform was pushed back
+    assert m["diverged"] is False
+    assert m["force_peak_n"] <= 10.0  # type: ignore[operator]
+    assert step < 0.005  # measured 2.4 mrad; switched at once: 0.66 rad, 7.3 kN, diverged (slow test below)
+
+
+@pytest.mark.slow
+def test_hold_end_hand_over_at_once_is_what_diverged(tmp_path: Path) -> None:
+    m, step = _hold_end_run(tmp_path, 0.0)
+    assert step > 0.1
+    assert m["diverged"] is True
 
 
 @pytest.mark.slow
