@@ -628,8 +628,10 @@ def prop_servo_frames(frames: list[can.Message]) -> None:
             assert act._tau[i] == pytest.approx(j.direction * (r.torque_nm + half_t))
             if math.isnan(r.temperature_c):
                 assert math.isnan(act._temp[i])
-            else:
+            elif math.isnan(state0[3][i]):  # the first temperature of the joint
                 assert act._temp[i] == r.temperature_c
+            else:  # believed, or the last believed kept while a faster change awaits confirmation
+                assert act._temp[i] in (r.temperature_c, state0[3][i])
             assert act._err[i] == r.error_code
         check_servo_state(act)
 
