@@ -288,8 +288,7 @@ class PlatformController:
             acc0, acc1, acc2 = acc_r0 - k0, acc_r1 - k1, acc_r2 - k2
         old = self._x_law_old
         if old is not None:  # bumpless hand-over: blend with the law being replaced
-            w = self._x_blend
-            w = w * w * w * (10.0 + w * (-15.0 + 6.0 * w))  # quintic smoothstep
+            w = quintic_blend(self._x_blend, 0.0, 1.0)[0]
             sh, sh_rate, sh_acc = self._shift_value(self._x_shift_old)
             so, _, acc_ro, ko = old.terms(e0 - sh, ed0 - sh_rate, 0.0, a_d[0] + sh_acc)
             acc_old = -ko if paper else acc_ro - ko

@@ -165,7 +165,6 @@ class VehicleController:
         self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
         self.hold_in_body_frame = hold_in_body_frame
         self.wall_tracker = wall_tracker
-        self.wall_stiffness_estimate_n_m: float | None = None  # the tracker's k_hat (None: k_t)
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float | None,
                  platform_torque_nm: Triple | None, contact_force_n: float = 0.0,
@@ -349,8 +348,7 @@ class VehicleController:
         if tracker is not None:
             est = tracker.update(dt, force_n, target.force_n, target.force_rate_n_s, tool_world)
             wall_x_m, stiffness = est.wall_x_m, est.stiffness_n_m
-            self.wall_stiffness_estimate_n_m = stiffness
-        wall = self.wall_distance(dt, pose, ql, force_n, wall_x_m)
+        wall = self.wall_distance(dt, pose, ql, force_n, wall_x_m, stiffness)
         x_d, xd_d, xdd_d = self.impedance.step(wall, target.force_n, target.force_rate_n_s, force_n,
                                                stiffness)
         eta = (x_d, target.z_m, target.phi_rad)
@@ -359,10 +357,12 @@ class VehicleController:
         self._after_arm(cmd, force_n, ql, eta)
         return cmd
 
-    def wall_distance(self, dt: float, pose: Pose, q_level: Triple, force_n: float, wall_x_m: float) -> float:
+    def wall_distance(self, dt: float, pose: Pose, q_level: Triple, force_n: float, wall_x_m: float,
+                      stiffness_n_m: float | None = None) -> float:
         """Wall x in the level frame at the arm base [m]: ``wall_x_m - base_x`` from the pose,
         plus a correction low-passed (first order, ``contact_wall_bandwidth_hz``) towards the
-        contact's own measurement ``x_tool - F / k_t`` while pressing. Below the bandwidth
+        contact's own measurement ``x_tool - F / k`` while pressing (``k``: ``stiffness_n_m``,
+        the online estimate, else ``k_t``). Below the bandwidth
         the distance is the tool's (errors of the pose estimate and a slowly wandering
         attitude are common to the tool and the reference and drop out); above it, the
         pose's (the body's fast motion). The correction is frozen out of contact."""
@@ -371,7 +371,7 @@ class VehicleController:
         if self.contact_wall_bandwidth_hz <= 0.0:
             return from_pose
         if force_n > self.contact_wall_min_force_n:
-            k_wall = self.wall_stiffness_estimate_n_m or self.wall_stiffness_n_m
+            k_wall = stiffness_n_m or self.wall_stiffness_n_m
             from_contact = self.arm.kinematics.forward(q_level)[0] - force_n / k_wall
             a = 1.0 - math.exp(-2.0 * math.pi * self.contact_wall_bandwidth_hz * dt)
             self._wall_correction_m += a * (from_contact - from_pose - self._wall_correction_m)
