@@ -108,13 +108,18 @@ def pg_url() -> Iterator[str]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-SHORT = [
-    "scenario.duration_s=0.6",
-    "scenario.approach.end_s=0.2",
-    "scenario.contact.ramp_start_s=0.2",
-    "scenario.contact.ramp_end_s=0.4",
-    "scenario.contact.hold_end_s=0.6",
-]
+def _short(duration_s: float) -> list[str]:
+    """A paper-arm flight of ``duration_s``: a third approach, a third ramp, a third hold."""
+    third = duration_s / 3.0
+    return [
+        f"scenario.duration_s={duration_s}",
+        f"scenario.approach.end_s={third}",
+        f"scenario.contact.ramp_start_s={third}",
+        f"scenario.contact.ramp_end_s={2 * third}",
+        f"scenario.contact.hold_end_s={duration_s}",
+    ]
+
+
 SPACE = """
 parameters:
   arm.impedance.damping_n_s_m: {low: 100.0, high: 1500.0, log: true}
@@ -123,7 +128,8 @@ parameters:
 
 
 def _worker(
-    tmp: Path, url: str, study: str, trials: int, name: str, heartbeat: int = 10
+    tmp: Path, url: str, study: str, trials: int, name: str, heartbeat: int = 10,
+    duration_s: float = 0.6,
 ) -> subprocess.Popen[str]:
     space = tmp / "space.yaml"
     space.write_text(SPACE)
@@ -148,7 +154,7 @@ def _worker(
         "--heartbeat",
         str(heartbeat),
     ]
-    for kv in SHORT:
+    for kv in _short(duration_s):
         cmd += ["--set", kv]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -174,24 +180,48 @@ def test_two_workers_share_one_postgres_study(tmp_path, pg_url):
     assert workers == {str(a.pid), str(b.pid)}  # trials from both
 
 
+def _trials_or_none(url: str, study: str) -> list[Any]:
+    try:
+        return _trials(url, study)
+    except Exception:  # the study (or its tables) not created yet: KeyError, a database error
+        return []
+
+
+def _freeze_mid_trial(worker: subprocess.Popen[str], url: str, study: str) -> int | None:
+    """Stop ``worker`` (SIGSTOP) while one of its trials is RUNNING and return that trial's
+    number, the worker left stopped. A trial seen RUNNING by a poll can finish before a kill
+    that follows the poll; a stopped worker cannot, so the trial is read after the stop.
+    """
+    mine = f":{worker.pid}"
+    deadline = time.monotonic() + 300
+    # first the worker's first trial, left alone: stopped every 0.2 s it would start slowly
+    while not any(t.user_attrs.get("worker", "").endswith(mine) for t in _trials_or_none(url, study)):
+        assert time.monotonic() < deadline and worker.poll() is None, "the worker never started a trial"
+        time.sleep(0.2)
+    while time.monotonic() < deadline:
+        time.sleep(0.2)
+        if worker.poll() is not None:
+            assert worker.stderr is not None
+            raise AssertionError(f"the worker ended (exit {worker.returncode}) before it was caught "
+                                 f"mid-trial: {worker.stderr.read()[-2000:]}")
+        worker.send_signal(signal.SIGSTOP)
+        os.waitpid(worker.pid, os.WUNTRACED)  # returns once the worker is stopped
+        for t in _trials_or_none(url, study):
+            if t.state.name == "RUNNING" and t.user_attrs.get("worker", "").endswith(mine):
+                return int(t.number)
+        worker.send_signal(signal.SIGCONT)
+    return None
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_a_worker_killed_mid_trial_leaves_the_study_consistent(tmp_path, pg_url):
     study = "killed"
-    a = _worker(tmp_path, pg_url, study, 12, "a", heartbeat=1)
-    b = _worker(tmp_path, pg_url, study, 12, "b", heartbeat=1)
-    killed_trial = None
-    deadline = time.monotonic() + 300
-    while killed_trial is None and time.monotonic() < deadline:
-        time.sleep(0.2)
-        try:
-            trials = _trials(pg_url, study)
-        except Exception:  # the study is not created yet
-            continue
-        for t in trials:
-            if t.state.name == "RUNNING" and t.user_attrs.get("worker", "").endswith(f":{a.pid}"):
-                killed_trial = t.number
-    assert killed_trial is not None, "worker a never ran a trial"
+    # 3 s flights (about a second of wall time each): a worker is mostly mid-trial
+    a = _worker(tmp_path, pg_url, study, 12, "a", heartbeat=1, duration_s=3.0)
+    b = _worker(tmp_path, pg_url, study, 12, "b", heartbeat=1, duration_s=3.0)
+    killed_trial = _freeze_mid_trial(a, pg_url, study)
+    assert killed_trial is not None, "worker a was never caught mid-trial"
     a.send_signal(signal.SIGKILL)
     a.wait(timeout=30)
     killed_at = time.monotonic()
@@ -207,7 +237,7 @@ def test_a_worker_killed_mid_trial_leaves_the_study_consistent(tmp_path, pg_url)
     # one more worker after the grace period (3 heartbeats): a stale trial is failed at the
     # start of its next trial at the latest, and its parameters flown again
     time.sleep(max(0.0, killed_at + 4.0 - time.monotonic()))
-    c = _worker(tmp_path, pg_url, study, 13, "c", heartbeat=1)
+    c = _worker(tmp_path, pg_url, study, 13, "c", heartbeat=1, duration_s=3.0)
     _, err_c = c.communicate(timeout=600)
     assert c.returncode == 0, err_c[-2000:]
     trials = _trials(pg_url, study)
