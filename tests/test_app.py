@@ -78,8 +78,12 @@ def test_no_joint_nears_its_torque_limit_in_any_phase(paper_flight: tuple[dict, 
         for j, limit in enumerate(limits):
             tau = np.asarray(arm[f"tau{j + 1}"])[window]
             assert np.abs(tau).max() < 0.5 * limit, (name, j + 1, float(np.abs(tau).max()))
+            step_rms = float(np.sqrt(np.mean(np.diff(tau) ** 2)))
             if "land" in name:  # the stowed arm, still: no step-to-step buzz
-                assert float(np.sqrt(np.mean(np.diff(tau) ** 2))) < 0.1, (name, j + 1)
+                assert step_rms < 0.1, (name, j + 1)
+            # on the ground before take-off the arm held link 1 level against a pitch the
+            # pose estimate predicted for a free body: 3.4 N m of step RMS at 250 Hz
+            assert step_rms < 0.5, (name, j + 1, step_rms)
 
 
 @pytest.mark.parametrize(

@@ -47,6 +47,9 @@ from companion.runtime.scheduler import LoopStats
 from companion.safety.supervisor import HealthSample, Reaction, SafetySupervisor
 from companion.safety.torque_guard import TorqueGuard
 
+#: Mission phases in which the vehicle stands on the ground (armed at most, rotors idle)
+GROUND_PHASES = frozenset({"idle", "preflight", "arm"})
+
 Triple = tuple[float, float, float]
 
 
@@ -219,8 +222,14 @@ class ArmLoop:
         # holding link 1 level against the body's pitch then closes a loop through the
         # autopilot's attitude control (a ~25 Hz body-arm oscillation, joint torques at
         # their limits through the landing). The arm holds its posture on the body instead.
-        free_base = not sp.platform_active
-        arm_pose = _on_the_body(pose) if free_base else pose
+        # Before take-off (and disarmed) the ground holds the body: it takes joint 1's
+        # reaction (not a free base), and the arm holds its posture on the body. The pose
+        # estimate models a free body: its predicted pitch swung with each joint-1 torque,
+        # and the arm, holding link 1 level against it, buzzed at 250 Hz on the ground. From
+        # the take-off the body is free at once (it lifts in the phase's first 0.1 s).
+        on_ground = sp.phase in GROUND_PHASES or not inputs.status.armed
+        free_base = not sp.platform_active and not on_ground
+        arm_pose = _on_the_body(pose) if on_ground or not sp.platform_active else pose
         q, qd = vc.predict_joints(period, arm_pose, q, qd, force, free_base)  # across the servos' delay
         q_level, _ = vc.level_joints(arm_pose, q, qd)
         obs = self.runner.obs
