@@ -40,14 +40,29 @@ from companion.drivers.base import (
     ThrustTorqueSetpoint,
     VehicleState,
 )
+from companion.drivers.mavlink.plausibility import PlausibilityGate, PlausibilityLimits
 from companion.sim.flight_controller import CommandResult, FcMode
-from companion.sim.world import ForceMeasurement, SimWorld
+from companion.sim.world import ForceMeasurement, PoseMeasurement, SimWorld
 
-__all__ = ["SimAutopilot", "SimForceSensor", "SimJointActuators"]
+__all__ = ["SimAutopilot", "SimForceSensor", "SimJointActuators", "SimLinkStatus"]
 
 
 def _finite(values: Sequence[float]) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class SimLinkStatus:
+    """The simulated autopilot's trust counters, as the MAVLink driver's ``link_status()``
+    has them: vehicle states the plausibility gate refused so far (``implausible``, of
+    which ``implausible_attitude`` / ``implausible_position``), refused in a row
+    (``implausible_run``) and why the last one was."""
+
+    implausible: int
+    implausible_run: int
+    implausible_attitude: int
+    implausible_position: int
+    last_implausible: str = ""
 
 
 class SimAutopilot(AsyncDevice):
@@ -67,13 +82,25 @@ class SimAutopilot(AsyncDevice):
     freezes and the rest goes through. ``status().autopilot_decision`` says when the flight
     controller is armed in a mode the companion's last command did not leave it in (its
     own failsafe), as the MAVLink driver does, so the supervisor never countermands it.
+
+    Plausibility before belief, as in the MAVLink driver: every new state goes through the
+    driver's own :class:`~companion.drivers.mavlink.plausibility.PlausibilityGate`
+    (``plausibility``: the profile's ``safety.telemetry`` limits), attitude/rates and
+    position/velocity each against the last accepted sample of its kind; a refused part
+    keeps its last accepted values (both refused: the state does not move) and is counted
+    in :meth:`link_status`, which the supervisor's ``telemetry_implausible`` rule reads.
+    States forged in the autopilot's name (``world.forged_telemetry``, the
+    ``telemetry_forged`` fault) are offered to the gate just before each genuine one, as
+    a forger's frames arrive among the autopilot's stream.
     """
 
     flavour = Flavour.SIM
 
     def __init__(self, world: SimWorld, *, link_timeout_s: float = 0.5,
-                 stream_hz: float | None = None) -> None:
+                 stream_hz: float | None = None,
+                 plausibility: PlausibilityLimits | None = None) -> None:
         self.world = world
+        self._gate = PlausibilityGate(plausibility if plausibility is not None else PlausibilityLimits())
         self.link_timeout_s = float(link_timeout_s)
         self.stream_period_s = 1.0 / stream_hz if stream_hz else 0.0
         self._next_stream_s = -math.inf
@@ -85,6 +112,7 @@ class SimAutopilot(AsyncDevice):
         self.mocap_poses = 0
         self._status: AutopilotStatus | None = None
         self._requested: FcMode | None = None  # the mode the companion's last command left it in
+        self._last_seq = -1  # the world's pose measurement last received
 
     async def _open(self) -> None:
         self._seq0 = self.world.pose_measurement.seq
@@ -95,7 +123,8 @@ class SimAutopilot(AsyncDevice):
     # ---- telemetry ------------------------------------------------------------------
 
     def latest_state(self) -> VehicleState | None:
-        """Newest platform state through the pose model (None if never opened)."""
+        """Newest platform state through the pose model and the plausibility gate (None if
+        never opened)."""
         w = self.world
         if self._is_open and w.autopilot_link_up and w.autopilot_telemetry_up:
             m = w.pose_measurement
@@ -103,13 +132,41 @@ class SimAutopilot(AsyncDevice):
                 if w.t_s >= self._next_stream_s - 1e-9:
                     self._next_stream_s = max(self._next_stream_s + self.stream_period_s, w.t_s)
                     self._streamed += 1
-                    n = self._streamed
-                    self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
-                                               m.attitude_rad, m.body_rate_rad_s, n, n)
-            elif self._state is None or self._state.seq != m.seq:
-                self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
-                                           m.attitude_rad, m.body_rate_rad_s, m.seq, m.seq)
+                    self._receive(m, self._streamed)
+            elif self._state is None or self._last_seq != m.seq:
+                self._receive(m, m.seq)
         return self._state
+
+    def _receive(self, m: PoseMeasurement, n: int) -> None:
+        """One new sample ``m`` (the ``n``-th of the stream): a forged one first if the
+        world has a forger, then the genuine one, each through the gate."""
+        self._last_seq = m.seq
+        forged = self.world.forged_telemetry
+        if forged is not None:
+            self._believe(forged(m), n)
+        self._believe(m, n)
+
+    def _believe(self, m: PoseMeasurement, n: int) -> None:
+        """``m`` becomes the state where the gate believes it (each part on its own)."""
+        gate, old = self._gate, self._state
+        att_ok = not gate.check_attitude(m.t_s, m.attitude_rad, m.body_rate_rad_s)
+        pos_ok = not gate.check_position(m.t_s, m.position_m, m.velocity_m_s)
+        if (att_ok and pos_ok) or old is None:
+            self._state = VehicleState(m.t_s, m.seq, m.position_m, m.velocity_m_s,
+                                       m.attitude_rad, m.body_rate_rad_s, n, n)
+        elif att_ok:
+            self._state = dataclasses.replace(
+                old, stamp_s=m.t_s, seq=m.seq, attitude_rad=m.attitude_rad,
+                body_rate_rad_s=m.body_rate_rad_s, attitude_seq=n)
+        elif pos_ok:
+            self._state = dataclasses.replace(
+                old, stamp_s=m.t_s, seq=m.seq, position_m=m.position_m, velocity_m_s=m.velocity_m_s,
+                position_seq=n)
+
+    def link_status(self) -> SimLinkStatus:
+        """The gate's counters (see :class:`SimLinkStatus`)."""
+        g = self._gate
+        return SimLinkStatus(g.rejected, g.run, g.rejected_attitude, g.rejected_position, g.last_reason)
 
     def _age_s(self) -> float:
         if not self._is_open:

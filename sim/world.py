@@ -258,6 +258,9 @@ class SimWorld:
         self.force_reads_nan = False
         self.autopilot_link_up = True  # heartbeat, telemetry and commands get through
         self.autopilot_telemetry_up = True  # vehicle state messages get through
+        # forgers in the devices' names (None: none), read by the in-process backends: a
+        # forged vehicle state made from each genuine one, delivered just before it
+        self.forged_telemetry: Callable[[PoseMeasurement], PoseMeasurement] | None = None
         self.battery_v = 16.4  # what the autopilot reports [V] (4S pack)
         self.sensor_load: tuple[float, ...] = (0.0,) * 6
         self.ext_force_world_n: Vec3 = (0.0, 0.0, 0.0)
@@ -413,6 +416,12 @@ class SimWorld:
         the vehicle state messages only. Read by :class:`~companion.sim.backends.SimAutopilot`."""
         self.autopilot_link_up = bool(up)
         self.autopilot_telemetry_up = bool(telemetry_up)
+
+    def forge_telemetry(self, forge: Callable[[PoseMeasurement], PoseMeasurement] | None) -> None:
+        """A forger in the autopilot's name: ``forge(m)`` is the vehicle state it sends just
+        before each genuine one ``m`` (None: no forger). Read by
+        :class:`~companion.sim.backends.SimAutopilot`; the wire has no forger here."""
+        self.forged_telemetry = forge
 
     def set_battery_voltage(self, volts: float) -> None:
         """The battery voltage the autopilot reports [V]."""

@@ -74,6 +74,8 @@ RULES: dict[str, tuple[Path, tuple[str, ...], tuple[str, ...]]] = {
             "companion.drivers.can.mit_codec",
             "companion.drivers.can.force_codec",
             "companion.drivers.can.codec_errors",
+            # the drivers' pure plausibility gates: the in-process backends believe no more
+            "companion.drivers.mavlink.plausibility",
             "can",
             "cantools",
             "pymavlink",

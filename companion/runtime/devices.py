@@ -135,19 +135,26 @@ def _autopilot_model_fields(profile: AppProfile) -> dict[str, Any]:
     return {n: getattr(base, n) for n in names}
 
 
-def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
-             ) -> Autopilot:
-    from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
+def _telemetry_limits(profile: AppProfile) -> Any:
+    """The telemetry plausibility gate's limits from ``safety.telemetry`` (the MAVLink
+    driver's and the in-process autopilot's gate alike)."""
     from companion.drivers.mavlink.plausibility import PlausibilityLimits
 
-    rate = device.telemetry_rate_hz
     tp = profile.safety.telemetry
-    limits = PlausibilityLimits(
+    return PlausibilityLimits(
         max_rate_rad_s=tp.max_rate_rad_s, max_angular_accel_rad_s2=tp.max_angular_accel_rad_s2,
         max_speed_m_s=tp.max_speed_m_s, max_accel_m_s2=tp.max_accel_m_s2,
         attitude_margin_rad=tp.attitude_margin_rad, rate_margin_rad_s=tp.rate_margin_rad_s,
         position_margin_m=tp.position_margin_m, velocity_margin_m_s=tp.velocity_margin_m_s,
         enabled=tp.enabled)
+
+
+def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
+             ) -> Autopilot:
+    from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
+
+    rate = device.telemetry_rate_hz
+    limits = _telemetry_limits(profile)
     rates = {"ATTITUDE": rate, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": rate, "SYS_STATUS": 2.0,
              "GPS_RAW_INT": 1.0}  # the GPS fix the preflight reports while it waits for the EKF
     config = MavlinkConfig(
@@ -219,7 +226,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         from companion.sim.backends import SimAutopilot
 
         stream_hz = profile.sensors.pose_stream_hz if profile.sensors.enabled else None
-        autopilot = SimAutopilot(sim_world, stream_hz=stream_hz)
+        autopilot = SimAutopilot(sim_world, stream_hz=stream_hz, plausibility=_telemetry_limits(profile))
         description["autopilot"] = "sim (in-process)"
     elif isinstance(d.autopilot, SimDevice):
         from companion.drivers.mavlink.autopilot import load_signing_key

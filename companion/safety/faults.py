@@ -30,6 +30,9 @@ them, in-process or through the wire emulators):
 ``arm_overrun``             every arm tick takes ``period_factor`` periods
 ``battery_low``             the autopilot reports ``voltage_v``
 ``geofence``                a gust ``force_n`` (world frame) pushes the vehicle
+``telemetry_forged``        (in-process only) a forger in the autopilot's name sends, just before
+                            each genuine vehicle state, one with roll ``roll_rad`` and the
+                            position off by ``position_offset_m`` (world frame)
 ``servo_forged``            (``--wire`` only) a rogue CAN participant answers in servo ``joint``'s
                             name: ``position_rad`` (joint frame), ``temperature_c``, ``per_tick``
                             forged replies per physics step
@@ -62,6 +65,7 @@ class _Fault(Strict):
 
     device: ClassVar[str] = "autopilot"
     on_wire: ClassVar[bool] = True
+    not_on_wire_because: ClassVar[str] = "the CAN sensor sends int16 counts"
     in_process: ClassVar[bool] = True  # False: needs a real wire (a CAN bus) to act on
 
     at_s: float = _f(unit="s", ge=0.0, le=3600.0, doc="start, after the flight's start or after_phase")
@@ -149,6 +153,16 @@ class ServoOverTemperatureFault(_ServoFault):
     temperature_c: float = _f(95.0, unit="degC", ge=-40.0, le=250.0)
 
 
+class TelemetryForgedFault(_Lasting):
+    on_wire: ClassVar[bool] = False
+    not_on_wire_because: ClassVar[str] = ("it forges the in-process autopilot's states; the attack suite "
+                                          "forges MAVLink frames on the wire")
+    kind: Literal["telemetry_forged"]
+    roll_rad: float = _f(3.0, unit="rad", ge=-math.pi, le=math.pi, doc="the roll the forged states report")
+    position_offset_m: Vec3 = _f((0.5, 0.0, 0.0), unit="m",
+                                 doc="the forged position's offset from the true one (world frame)")
+
+
 class ServoForgedFault(_ServoFault):
     in_process: ClassVar[bool] = False
     kind: Literal["servo_forged"]
@@ -198,7 +212,7 @@ FAULT_MODELS: tuple[type[_Fault], ...] = (
     LinkLossFault, TelemetryLossFault, PilotTakeoverFault, ContactForceFault, PenetrationFault,
     ForceStaleFault, ForceNanFault, ForceJumpFault, ServoSilentFault, ServoErrorFault,
     ServoOverTemperatureFault, ControllerNanFault, ArmOverrunFault, BatteryLowFault, GeofenceFault,
-    ServoForgedFault, CanFloodFault, ForceForgedFault,
+    ServoForgedFault, CanFloodFault, ForceForgedFault, TelemetryForgedFault,
 )
 FAULT_KINDS: tuple[str, ...] = tuple(
     str(get_args(m.model_fields["kind"].annotation)[0]) for m in FAULT_MODELS)
@@ -221,7 +235,8 @@ InjectedFault = Annotated[
     | GeofenceFault
     | ServoForgedFault
     | CanFloodFault
-    | ForceForgedFault,
+    | ForceForgedFault
+    | TelemetryForgedFault,
     Field(discriminator="kind"),
 ]
 
@@ -324,8 +339,8 @@ def check_schedule(
             problems.append(f"{source}.{i} ({kind}): after_phase: the mission has no {f.after_phase} phase "
                             f"(phases: {', '.join(phases)})")
         if wire and not f.on_wire:
-            problems.append(f"{source}.{i} ({kind}): cannot be sent on the wire (the CAN sensor sends "
-                            "int16 counts); run it in-process, without --wire")
+            problems.append(f"{source}.{i} ({kind}): cannot be sent on the wire ({f.not_on_wire_because}); "
+                            "run it in-process, without --wire")
         if not wire and not f.in_process:
             problems.append(f"{source}.{i} ({kind}): acts on the CAN bus; run it with --wire")
     if problems:

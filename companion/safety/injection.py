@@ -42,6 +42,7 @@ from companion.safety.faults import (
     ServoForgedFault,
     ServoOverTemperatureFault,
     ServoSilentFault,
+    TelemetryForgedFault,
     _Fault,
     describe,
     start_time,
@@ -203,6 +204,8 @@ class FaultInjector:
             return self._flood(sensor, spec)
         if isinstance(spec, ForceForgedFault) and sensor is not None:
             return self._forge_force(sensor, spec)
+        if isinstance(spec, TelemetryForgedFault):
+            return self._forge_telemetry(spec)
         if isinstance(spec, GeofenceFault):
             force, torque = w.ext_force_world_n, w.ext_torque_body_nm
             w.set_external_wrench(tuple(force[i] + spec.force_n[i] for i in range(3)), torque)
@@ -248,6 +251,20 @@ class FaultInjector:
             rogue.forge_force_reading(sensor.codec, force)
 
         return rogue.shutdown, forge
+
+    def _forge_telemetry(self, spec: TelemetryForgedFault) -> tuple[Callable[[], None], None]:
+        from companion.sim.world import PoseMeasurement
+
+        w = self.world
+        roll, offset = spec.roll_rad, spec.position_offset_m
+
+        def forge(m: PoseMeasurement) -> PoseMeasurement:
+            p, a = m.position_m, m.attitude_rad
+            return PoseMeasurement(m.t_s, m.seq, (p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]),
+                                   m.velocity_m_s, (roll, a[1], a[2]), m.body_rate_rad_s)
+
+        w.forge_telemetry(forge)
+        return lambda: w.forge_telemetry(None), None
 
     def _wall_motion(self, spec: ContactForceFault | PenetrationFault, t0: float) -> Callable[[float], None]:
         wall = self.world.plant.wall

@@ -85,6 +85,9 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     # 30 N along -y) slides the tool into the wall first, and the penetration limit (a safe
     # reaction too) fires before the fence is crossed
     "geofence": ({"force_n": [0.0, 0.0, 40.0]}, Fault.GEOFENCE),
+    # the implausible-sample faults: a row named after the fault, injecting the forgery that
+    # provokes it (the in-process devices pass every sample through the drivers' gates)
+    "telemetry_implausible": ({"kind": "telemetry_forged", "duration_s": 1.0}, Fault.TELEMETRY_IMPLAUSIBLE),
 }
 # a later reaction the row must also show (the full reaction after an early one)
 FOLLOW_UP: dict[str, Fault] = {"telemetry_loss": Fault.LINK_LOSS}
@@ -127,8 +130,20 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
         "arm_overrun": _overrun_detection_periods(
             s.overrun_streak, getattr(spec, "period_factor", 2), spec.duration() / period) * period,
         "battery_low": s.battery_low_s,
+        "telemetry_implausible": _telemetry_detection_s(profile, spec),
     }.get(kind, 0.0)
     return extra + period
+
+
+def _telemetry_detection_s(profile: AppProfile, spec: Any) -> float:
+    """Until ``safety.telemetry.implausible_count`` parts of forged vehicle states are
+    refused [s]: one forged state per telemetry sample (the pose stream's period, or every
+    physics step), refused in each part it forges (the attitude; the position if offset)."""
+    assert profile.sim is not None
+    hz = profile.sensors.pose_stream_hz if profile.sensors.enabled else None
+    period = 1.0 / (hz or profile.sim.physics_rate_hz)
+    parts = 1 + any(getattr(spec, "position_offset_m", (0.0,)))
+    return math.ceil(profile.safety.telemetry.implausible_count / parts) * period
 
 
 def _overrun_detection_periods(streak: int, factor: int, lasting_periods: float) -> int:
@@ -275,6 +290,7 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     """Fly the matrix mission once with ``kind`` injected; check it (see module docstring)."""
     params, expected = MATRIX[kind]
     entry = {"kind": kind, "after_phase": "contact", "at_s": FAULT_AT_S, **params}
+    injected = str(entry["kind"])  # the fault kind, where the row is named after its fault
     profile = load_app_profile(None, ["app.on_stop=hold", *overrides], [entry])
     mission: Mission = load_mission(MATRIX_MISSION, profile)
     spec = profile.faults[0]
@@ -317,7 +333,7 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
                         f"(the contact phase's max_force_n, from the {bound_from})")
     if probe.tilt_peak_rad > MAX_TILT_RAD:
         problems.append(f"the vehicle tilted to {probe.tilt_peak_rad:.2f} rad after the fault")
-    found = _log_problems(out_dir / "flight.mcap", summary, first["t_s"] if first else None, kind) \
+    found = _log_problems(out_dir / "flight.mcap", summary, first["t_s"] if first else None, injected) \
         if summary else ["no summary"]
     log_problems = [p for p in found if not p.startswith("loop:")]
     problems += found

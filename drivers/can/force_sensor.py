@@ -63,6 +63,7 @@ from companion.drivers.can.force_codec import (
     ForceFrameCodec,
     Wrench,
 )
+from companion.drivers.can.plausibility import ForceReadingGate
 
 __all__ = ["CanForceSensor", "parse_axes"]
 
@@ -165,14 +166,12 @@ class CanForceSensor(AsyncDevice):
         ):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise DriverConfigError(f"{field_prefix}.{name}", f"must be > 0, got {value!r}")
-        self._min_interval_s = 0.0 if rate_hz is None else 0.5 / rate_hz
-        self._max_rate = (max_force_rate_n_s,) * 3 + (max_torque_rate_nm_s,) * 3
-        # two counts of each component (RFT: 0.02 N, 0.0005 N m per count)
-        self._steps2 = tuple(2.0 * self.codec.count_n(k) for k in range(6))
-        self._timing_allowance_s = timing_allowance_s
-        self._rx_stamp = -math.inf  # receive timestamp of the last believed reading [s]
+        # the rate and rate-of-change bounds (plausibility.py), with two counts of each
+        # component (RFT: 0.02 N, 0.0005 N m per count)
+        self._gate = ForceReadingGate(
+            rate_hz, (max_force_rate_n_s,) * 3 + (max_torque_rate_nm_s,) * 3,
+            tuple(2.0 * self.codec.count_n(k) for k in range(6)), timing_allowance_s)
         self._rx_timestamps = self._link.config.interface != "virtual"
-        self._rate_ref = False  # the last believed reading bounds the next one's change
         self._start_on_open = start_on_open
         self._clock = clock
         self._errors = ErrorCounter()
@@ -219,7 +218,7 @@ class CanForceSensor(AsyncDevice):
     def request_device_bias(self, set_bias: bool = True) -> bool:
         """Ask the sensor itself to bias (or clear its bias); software tare is separate."""
         self._require_open()
-        self._rate_ref = False  # the output steps by the bias: no rate bound across it
+        self._gate.forget_rate_reference()  # the output steps by the bias: no rate bound across it
         return self._send(*self.codec.bias_request(set_bias))
 
     # -- receive path ----------------------------------------------------------------
@@ -240,25 +239,6 @@ class CanForceSensor(AsyncDevice):
         if wrench is not None:
             self._accept(wrench, msg.timestamp)
 
-    def _implausible_reason(self, raw: tuple[float, ...], now: float, rx_s: float) -> str:
-        """Why this reading cannot be the sensor's ('' = plausible); see the module doc."""
-        if self._min_interval_s and rx_s - self._rx_stamp < self._min_interval_s:
-            return (
-                f"reading {(rx_s - self._rx_stamp) * 1e3:.2f} ms after the last one "
-                f"(the sensor sends every {2e3 * self._min_interval_s:.2f} ms)"
-            )
-        last = self._raw
-        if last is None or not self._rate_ref:
-            return ""
-        dt = max(now - self._stamp, 0.0) + self._timing_allowance_s
-        for k in range(6):
-            change = abs(raw[k] - last[k])
-            limit = self._max_rate[k] * dt + self._steps2[k]
-            if change > limit:
-                name = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz")[k]
-                return f"{name} changed by {change:.3f} in {dt * 1e3:.1f} ms (at most {limit:.3f})"
-        return ""
-
     def _accept(self, wrench: Wrench, rx_s: float = math.nan) -> None:
         sensor = (*wrench.force_n, *wrench.torque_nm)
         (i0, s0), (i1, s1), (i2, s2) = self._axes
@@ -272,13 +252,12 @@ class CanForceSensor(AsyncDevice):
         )
         now = self._clock()
         rx = rx_s if self._rx_timestamps and rx_s == rx_s and rx_s > 0 else now
-        why = self._implausible_reason(raw, now, rx)
+        why = self._gate.reason(raw, now, rx)
         if why:
             self._errors.count("implausible", why)
             log.debug("%s: reading not believed: %s", self.field_prefix, why)
             return
-        self._rx_stamp = rx
-        self._rate_ref = True
+        self._gate.believe(raw, now, rx)
         if wrench.status != self._status and wrench.status:
             self._errors.count("overload", f"status 0x{wrench.status:02X}")
             log.warning("%s: sensor overload status 0x%02X", self.field_prefix, wrench.status)

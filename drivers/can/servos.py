@@ -105,13 +105,11 @@ from companion.drivers.can.mit_codec import (
     encode_command_clamped,
     uint_to_float,
 )
+from companion.drivers.can.plausibility import TEMPERATURE_CONFIRM_S, JointGateLimits, JointReplyGate
 
 __all__ = ["CanJointActuators", "MitJointConfig", "MitLimits"]
 
 log = logging.getLogger(__name__)
-# replies a joint may owe at most: a reply late past the next command is no excess, and a
-# run of lost replies does not let a stranger answer unnoticed later
-_OWED_CAP = 2
 
 
 def _bin_middle(u: int, limit: float, bits: int) -> float:
@@ -162,7 +160,7 @@ class CanJointActuators(AsyncDevice):
         link_timeout_s: float = 0.1,
         timing_allowance_s: float = 0.002,
         torque_tolerance: float = 0.15,
-        temperature_confirm_s: float = 0.02,
+        temperature_confirm_s: float = TEMPERATURE_CONFIRM_S,
         contest_window_s: float = 0.1,
         contest_hold_s: float = 0.05,
         clock: Callable[[], float] = time.monotonic,
@@ -229,25 +227,13 @@ class CanJointActuators(AsyncDevice):
         self._over_temp = [False] * n
         self._answered = 0  # number of joints that replied at least once
         self._replies = 0
-        # plausibility: per joint, motor-frame unwrapping and the last two torque commands
+        # plausibility: per joint, motor-frame unwrapping, and the gate (plausibility.py:
+        # the last believed reply, the last two torque commands, the replies owed)
         self._unwrap = [MitPositionUnwrapper(j.limits.p_max_rad) for j in joints]
-        self._cmd_tau = [(0.0, 0.0)] * n  # joint frame, as clamped by the servo
-        self._commanded = [False] * n  # a torque command went out since enable()
-        self._implausible = [0] * n
-        self._implausible_streak = [0] * n
-        self._fresh = [True] * n  # no believed reply to compare the next one with
-        # replies each joint owes (frames sent to it minus replies, at most _OWED_CAP), the
-        # last excess reply and until when the joint is contested (two senders) [s]
-        self._owed = [0] * n
-        self._last_excess = [-math.inf] * n
-        self._contested_until = [-math.inf] * n
-        self._contest_window_s = contest_window_s
-        self._contest_hold_s = contest_hold_s
-        self._timing_allowance_s = timing_allowance_s
-        self._torque_tolerance = torque_tolerance
-        self._temperature_confirm_s = temperature_confirm_s
-        # per joint: a temperature not yet believed (value °C, first seen s, last seen s)
-        self._temp_candidate: list[tuple[float, float, float] | None] = [None] * n
+        self._gate = JointReplyGate(
+            [JointGateLimits.from_mit(j) for j in joints], timing_allowance_s=timing_allowance_s,
+            torque_tolerance=torque_tolerance, temperature_confirm_s=temperature_confirm_s,
+            contest_window_s=contest_window_s, contest_hold_s=contest_hold_s)
         self.shutdown_problems: tuple[str, ...] = ()
         self._seq = 0
         self._dirty = False
@@ -258,11 +244,6 @@ class CanJointActuators(AsyncDevice):
         self._off = [j.zero_offset_rad for j in self.joints]
         self._lim = [j.limits for j in self.joints]
         self._toff = [j.temperature_offset_c for j in self.joints]
-        self._vmax = [j.speed_limit_rad_s for j in self.joints]
-        self._trate = [j.max_temperature_rate_c_s for j in self.joints]
-        # two quantisation steps of position and velocity (motor frame = joint frame magnitudes)
-        self._p_step2 = [4.0 * j.limits.p_max_rad / 65535.0 for j in self.joints]
-        self._v_step2 = [4.0 * j.limits.v_max_rad_s / 4095.0 for j in self.joints]
 
     # -- lifecycle -------------------------------------------------------------------
 
@@ -282,13 +263,13 @@ class CanJointActuators(AsyncDevice):
         a joint that did not confirm is counted (``exit_failed``), logged as an error and kept
         in :attr:`shutdown_problems`: that servo may still be in torque mode (it applies its
         last command until its own CAN timeout)."""
-        self._enabled = False
+        self._enabled = self._gate.enabled = False
         problems: list[str] = []
         t0 = self._clock()
         waiting: list[int] = []
         for i, joint in enumerate(self.joints):
             if self._link.send_nowait(joint.can_id, EXIT_MOTOR_MODE):
-                self._owe(i)
+                self._gate.owe(i)
                 waiting.append(i)
             else:
                 problems.append(
@@ -328,7 +309,7 @@ class CanJointActuators(AsyncDevice):
                 if not self._link.send_nowait(self.joints[i].can_id, data):
                     self._errors.count("send", f"{what} to joint {i}")
                 else:
-                    self._owe(i)
+                    self._gate.owe(i)
             deadline = t0 + self._enable_timeout_s
             while True:
                 self._link.poll()  # a polled link delivers the replies here
@@ -351,15 +332,14 @@ class CanJointActuators(AsyncDevice):
         self._require_open()
         await self._special_to_all(ENTER_MOTOR_MODE, "enter motor mode")
         self._pending_since = [None] * self.joint_count
-        self._cmd_tau = [(0.0, 0.0)] * self.joint_count
-        self._commanded = [False] * self.joint_count
+        self._gate.start_commands()
         self._enabled = True
 
     async def disable(self) -> None:
         """Exit motor mode (torque off) on every joint; raises CommandTimeoutError naming
         the joints that did not confirm (the frames went out to all of them anyway)."""
         self._require_open()
-        self._enabled = False
+        self._enabled = self._gate.enabled = False
         await self._special_to_all(EXIT_MOTOR_MODE, "exit motor mode")
 
     async def zero_position(self, joint_index: int) -> None:
@@ -368,9 +348,9 @@ class CanJointActuators(AsyncDevice):
         joint = self.joints[joint_index]
         # the encoder steps to 0: the next reply is no jump, and starts a new unwrapping
         self._unwrap[joint_index].reset()
-        self._fresh[joint_index] = True
+        self._gate.forget(joint_index)
         if self._link.send_nowait(joint.can_id, ZERO_POSITION):
-            self._owe(joint_index)
+            self._gate.owe(joint_index)
         await asyncio.sleep(0.01)
 
     # -- per cycle -------------------------------------------------------------------
@@ -401,21 +381,13 @@ class CanJointActuators(AsyncDevice):
             )
             if clamped:
                 self._errors.count("clamped", f"joint {i}: torque {torques[i]!r} clamped")
-            t_max = self._lim[i].t_max_nm
-            tau = torques[i]
-            tau = min(max(tau, -t_max), t_max) if tau == tau else 0.0
-            self._cmd_tau[i] = (self._cmd_tau[i][1], tau)
-            self._commanded[i] = True
+            self._gate.commanded(i, torques[i])
             if not link.send_nowait(joint.can_id, data):
                 self._errors.count("send", f"joint {i}: send failed")
                 continue
-            self._owe(i)
+            self._gate.owe(i)
             if pending[i] is None:
                 pending[i] = now
-
-    def _owe(self, i: int) -> None:
-        """A frame went out to joint ``i``: it owes one reply more (at most ``_OWED_CAP``)."""
-        self._owed[i] = min(self._owed[i] + 1, _OWED_CAP)
 
     def _on_frame(self, msg: can.Message) -> None:
         """Receive path (loop thread): decode a reply, count anything wrong, never raise."""
@@ -448,29 +420,19 @@ class CanJointActuators(AsyncDevice):
         tau = d * _bin_middle(t_i, lim.t_max_nm, 12)
         temp = float(data[6] - self._toff[i]) if len(data) > 6 else math.nan
         now = self._clock()
-        if self._owed[i] > 0:
-            self._owed[i] -= 1
-        else:  # a reply nobody asked for: a second sender in this joint's name
-            if now - self._last_excess[i] <= self._contest_window_s:
-                self._contested_until[i] = now + self._contest_hold_s
-            self._last_excess[i] = now
-            self._implausible[i] += 1
-            self._implausible_streak[i] += 1
+        gate = self._gate
+        if gate.excess(i, now):  # a reply nobody asked for: a second sender in this joint's name
             self._errors.count("excess_reply", f"joint {i}: a reply beyond the frames sent to it")
             log.debug("%s: joint %d: a reply beyond the frames sent to it", self.field_prefix, i)
             return
-        why = self._implausible_reason(i, now, pos, vel, tau, temp)
-        if not why and now < self._contested_until[i]:
-            why = "two senders answer in its name (contested): no reply believed"
+        why = gate.reason(i, now, pos, vel, tau)
         if why:
-            self._implausible[i] += 1
-            self._implausible_streak[i] += 1
             self._errors.count("implausible", f"joint {i}: {why}")
             log.debug("%s: joint %d reply not believed: %s", self.field_prefix, i, why)
             return
-        temp = self._believed_temperature(i, now, temp)
-        self._implausible_streak[i] = 0
-        self._fresh[i] = False
+        temp, unconfirmed = gate.believe(i, now, pos, temp)
+        if unconfirmed:
+            self._errors.count("implausible", f"joint {i}: {unconfirmed}")
         self._unwrap[i].accept(p_motor)
         self._pos[i] = pos
         self._vel[i] = vel
@@ -496,72 +458,6 @@ class CanJointActuators(AsyncDevice):
         self._pending_since[i] = None
         self._replies += 1
         self._dirty = True
-
-    def _believed_temperature(self, i: int, now: float, temp: float) -> float:
-        """The temperature [°C] to believe from a reply that is plausible otherwise.
-
-        A change faster than ``max_temperature_rate_c_s`` is not believed (the last believed
-        temperature is kept) unless every reply confirms the new level for
-        ``temperature_confirm_s`` (a real sensor step, e.g. a reconnected thermistor); a
-        reply back at the believed level ends that, and the unconfirmed level counts as one
-        implausible reply (one forged 120 °C among 40 °C replies: counted, never believed).
-        """
-        last = self._temp[i]
-        if temp != temp or last != last:  # no temperature byte, or the first one
-            self._temp_candidate[i] = None
-            return temp
-        dt = max(now - self._stamp[i], 0.0) + self._timing_allowance_s
-        rate = self._trate[i]
-        if abs(temp - last) <= 1.0 + rate * dt:
-            cand = self._temp_candidate[i]
-            if cand is not None:
-                self._temp_candidate[i] = None
-                self._implausible[i] += 1
-                self._errors.count(
-                    "implausible",
-                    f"joint {i}: temperature {cand[0]:.0f} °C after {last:.0f} °C not confirmed "
-                    f"(at most {rate:g} °C/s)",
-                )
-            return temp
-        cand = self._temp_candidate[i]
-        allowance = self._timing_allowance_s
-        if cand is not None and abs(temp - cand[0]) <= 1.0 + rate * (now - cand[2] + allowance):
-            since = cand[1]
-        else:
-            since = now
-        if now - since >= self._temperature_confirm_s:
-            self._temp_candidate[i] = None
-            return temp
-        self._temp_candidate[i] = (temp, since, now)
-        return last
-
-    def _implausible_reason(
-        self, i: int, now: float, pos: float, vel: float, tau: float, temp: float
-    ) -> str:
-        """Why joint ``i`` cannot have sent this reply ('' = plausible); see the module doc.
-        Units: s, rad, rad/s, N·m, °C (joint frame)."""
-        vmax = self._vmax[i]
-        if abs(vel) > vmax + self._v_step2[i]:
-            return f"velocity {vel:+.2f} rad/s beyond the joint's {vmax:g} rad/s"
-        if not self._fresh[i]:
-            dt = max(now - self._stamp[i], 0.0) + self._timing_allowance_s
-            jump = abs(pos - self._pos[i])
-            if jump > vmax * dt + self._p_step2[i]:
-                return (
-                    f"position {pos:+.3f} rad is {jump:.3f} rad from the last believed "
-                    f"{self._pos[i]:+.3f} rad {dt * 1e3:.1f} ms ago (at most {vmax * dt:.3f} rad)"
-                )
-        if self._enabled and self._commanded[i]:
-            c_prev, c_last = self._cmd_tau[i]
-            tol = self._torque_tolerance * self._lim[i].t_max_nm
-            lo = min(0.0, c_prev, c_last) - tol
-            hi = max(0.0, c_prev, c_last) + tol
-            if not lo <= tau <= hi:
-                return (
-                    f"torque {tau:+.2f} N m outside [{lo:+.2f}, {hi:+.2f}] N m "
-                    f"(commanded {c_prev:+.2f}, {c_last:+.2f})"
-                )
-        return ""
 
     def latest(self) -> JointSample | None:
         """Newest reply of every joint as one JointSample (None until all answered once).
@@ -602,7 +498,7 @@ class CanJointActuators(AsyncDevice):
         problems += [f"joint {i}: over temperature" for i, h in enumerate(self._over_temp) if h]
         problems += [
             f"joint {i}: {k} replies not believed in a row"
-            for i, k in enumerate(self._implausible_streak)
+            for i, k in enumerate(self._gate.streak)
             if k
         ]
         problems += list(self.shutdown_problems)
@@ -626,4 +522,4 @@ class CanJointActuators(AsyncDevice):
     @property
     def implausible_counts(self) -> tuple[int, ...]:
         """Replies not believed so far, per joint (see the module doc)."""
-        return tuple(self._implausible)
+        return tuple(self._gate.implausible)
