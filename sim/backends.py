@@ -40,9 +40,10 @@ from companion.drivers.base import (
     ThrustTorqueSetpoint,
     VehicleState,
 )
+from companion.drivers.can.plausibility import ForceReadingGate, JointGateLimits, JointReplyGate
 from companion.drivers.mavlink.plausibility import PlausibilityGate, PlausibilityLimits
 from companion.sim.flight_controller import CommandResult, FcMode
-from companion.sim.world import ForceMeasurement, PoseMeasurement, SimWorld
+from companion.sim.world import ForceMeasurement, JointMeasurement, PoseMeasurement, SimWorld
 
 __all__ = ["SimAutopilot", "SimForceSensor", "SimJointActuators", "SimLinkStatus"]
 
@@ -301,15 +302,34 @@ class SimJointActuators(AsyncDevice):
     False when the oldest joint reading is older. ``max_temperature_c`` [°C]: hotter
     readings count ``over_temperature`` (once per episode); a new non-zero error code
     counts ``device_error``. Closing disables the servos (torque off).
+
+    Plausibility before belief (``gate``: one :class:`JointGateLimits` per joint; None:
+    every reading believed): each joint's new reading is a reply to the read that asked
+    for it and goes through the CAN servo driver's own
+    :class:`~companion.drivers.can.plausibility.JointReplyGate` (speed, torque against the
+    last two commands, temperature rate, replies beyond those asked for). A refused reply
+    is counted (``implausible``, ``excess_reply``; :meth:`implausible_total`) and not
+    used: the joint keeps its last believed values and its reply age grows. Replies forged
+    in a servo's name (``world.forged_joint_replies``, the ``servo_forged`` fault) arrive
+    just before the genuine ones, as a rogue's frames on the bus.
     """
 
     def __init__(self, world: SimWorld, *, reply_timeout_s: float = 0.05,
                  link_timeout_s: float = 0.1, max_temperature_c: float = 80.0,
-                 command_delay_ticks: int = 0) -> None:
+                 command_delay_ticks: int = 0, gate: Sequence[JointGateLimits] | None = None) -> None:
         """``command_delay_ticks`` (0 or 1): a command reaches the plant with the next one,
         as on an MIT servo bus at the loop rate (the servo answers a command with the state
         it had when the command arrived, and the next exchange is one period later)."""
         self.world = world
+        n = world.joint_count
+        if gate is not None and len(gate) != n:
+            raise ValueError(f"gate: expected {n} joint limits, got {len(gate)}")
+        self._gate = None if gate is None else JointReplyGate(gate)
+        # per joint, the last believed reply (position, velocity, torque, temperature) and
+        # its time, and the world's stamp of the last reading received
+        self._believed: list[tuple[float, float, float, float]] = [(math.nan,) * 4] * n
+        self._believed_t = [-math.inf] * n
+        self._received_t = [-math.inf] * n
         self.command_delay_ticks = int(command_delay_ticks)
         self._delayed: tuple[float, ...] | None = None
         self.joint_count = world.joint_count
@@ -331,18 +351,24 @@ class SimJointActuators(AsyncDevice):
         if self._enabled:
             self.world.disable_servos()
         self._enabled = False
+        if self._gate is not None:
+            self._gate.enabled = False
 
     async def enable(self) -> None:
         """Torque mode on every joint."""
         self._require_open()
         self.world.enable_servos()
         self._enabled = True
+        if self._gate is not None:
+            self._gate.start_commands()
 
     async def disable(self) -> None:
         """Torque off on every joint."""
         self._require_open()
         self.world.disable_servos()
         self._enabled = False
+        if self._gate is not None:
+            self._gate.enabled = False
 
     def send_torques(self, command: JointTorqueCommand) -> None:
         """Hold ``command.torque_nm`` [N m] until the next one (or the servo timeout).
@@ -367,22 +393,71 @@ class SimJointActuators(AsyncDevice):
             if late and not self._timed_out[i]:
                 self._errors.count("timeout", f"joint {i}: no reply")
             self._timed_out[i] = late
+        if self._gate is not None:
+            for i in range(self.joint_count):
+                self._gate.commanded(i, torques[i])
         if self.command_delay_ticks:
             torques, self._delayed = (self._delayed or (0.0,) * self.joint_count), tuple(torques)
         self.world.command_joint_torques(torques)
 
     def latest(self) -> JointSample | None:
-        """Newest joint reading (None while closed and before the first open)."""
+        """Newest joint reading, of the believed replies (None while closed and before the
+        first open)."""
         if self._is_open:
             m = self.world.joint_measurement
             if self._sample is None or self._sample.seq != m.seq:
-                self._observe(m.temperature_c, m.error_code)
-                self._sample = JointSample(
-                    stamp_s=max(m.stamp_s), seq=m.seq, position_rad=m.position_rad,
-                    velocity_rad_s=m.velocity_rad_s, torque_nm=m.torque_nm,
-                    temperature_c=m.temperature_c, error_code=m.error_code,
-                )
+                if self._gate is None:
+                    self._observe(m.temperature_c, m.error_code)
+                    self._sample = JointSample(
+                        stamp_s=max(m.stamp_s), seq=m.seq, position_rad=m.position_rad,
+                        velocity_rad_s=m.velocity_rad_s, torque_nm=m.torque_nm,
+                        temperature_c=m.temperature_c, error_code=m.error_code,
+                    )
+                else:
+                    self._receive(m)
+                    b = self._believed
+                    temps = tuple(v[3] for v in b)
+                    self._observe(temps, m.error_code)
+                    self._sample = JointSample(
+                        stamp_s=max(self._believed_t), seq=m.seq, position_rad=tuple(v[0] for v in b),
+                        velocity_rad_s=tuple(v[1] for v in b), torque_nm=tuple(v[2] for v in b),
+                        temperature_c=temps, error_code=m.error_code,
+                    )
         return self._sample
+
+    def _receive(self, m: JointMeasurement) -> None:
+        """The replies of one reading: every joint with a new reading answers the read that
+        asked for it; forged replies first, then the joints' own, each through the gate."""
+        assert self._gate is not None
+        fresh = [i for i in range(self.joint_count) if m.stamp_s[i] != self._received_t[i]]
+        for i in fresh:
+            self._gate.owe(i)
+            self._received_t[i] = m.stamp_s[i]
+        forge = self.world.forged_joint_replies
+        if forge is not None:
+            for i, pos, vel, tau, temp in forge(m):
+                self._reply(i, self.world.t_s, pos, vel, tau, temp)
+        for i in fresh:
+            self._reply(i, m.stamp_s[i], m.position_rad[i], m.velocity_rad_s[i], m.torque_nm[i],
+                        m.temperature_c[i])
+
+    def _reply(self, i: int, now: float, pos: float, vel: float, tau: float, temp: float) -> None:
+        """One reply in joint ``i``'s name at ``now`` [s] (rad, rad/s, N m, °C): believed or
+        counted."""
+        gate = self._gate
+        assert gate is not None
+        if gate.excess(i, now):
+            self._errors.count("excess_reply", f"joint {i}: a reply beyond the readings asked for")
+            return
+        why = gate.reason(i, now, pos, vel, tau)
+        if why:
+            self._errors.count("implausible", f"joint {i}: {why}")
+            return
+        temp, unconfirmed = gate.believe(i, now, pos, temp)
+        if unconfirmed:
+            self._errors.count("implausible", f"joint {i}: {unconfirmed}")
+        self._believed[i] = (pos, vel, tau, temp)
+        self._believed_t[i] = now
 
     def _observe(self, temps: Sequence[float], codes: Sequence[int]) -> None:
         for i in range(self.joint_count):
@@ -396,14 +471,24 @@ class SimJointActuators(AsyncDevice):
             self._hot[i] = hot
 
     def reply_age_s(self, joint_index: int) -> float:
-        """Age [s, world clock] of one joint's newest reading (inf while closed)."""
+        """Age [s, world clock] of one joint's newest (believed) reading (inf while closed)."""
         if not self._is_open:
             return math.inf
+        if self._gate is not None:
+            self.latest()
+            return self.world.t_s - self._believed_t[joint_index]
         return self.world.t_s - self.world.joint_measurement.stamp_s[joint_index]
 
     def implausible_total(self) -> int:
-        """The simulated device sends nothing unbelievable: always 0."""
-        return 0
+        """Replies not believed so far: refused by the gate or beyond the readings asked
+        for (0 without a gate)."""
+        e = self._errors
+        return e["implausible"] + e["excess_reply"]
+
+    @property
+    def implausible_counts(self) -> tuple[int, ...]:
+        """Replies not believed so far, per joint."""
+        return (0,) * self.joint_count if self._gate is None else tuple(self._gate.implausible)
 
     def health(self) -> DeviceHealth:
         """connected = open and every joint read within ``link_timeout_s`` (world clock);
@@ -411,8 +496,12 @@ class SimJointActuators(AsyncDevice):
         if not self._is_open:
             return DeviceHealth(False, math.inf, 0, self._errors.snapshot(), "closed")
         m = self.world.joint_measurement
-        self._observe(m.temperature_c, m.error_code)
-        age = self.world.t_s - min(m.stamp_s)
+        if self._gate is None:
+            self._observe(m.temperature_c, m.error_code)
+            age = self.world.t_s - min(m.stamp_s)
+        else:
+            self.latest()
+            age = self.world.t_s - min(self._believed_t)
         problems = [f"joint {i}: error {c}" for i, c in enumerate(m.error_code) if c]
         problems += [f"joint {i}: not answering" for i in sorted(self.world.dropped_joints)]
         if self._errors.last_error:
@@ -420,7 +509,7 @@ class SimJointActuators(AsyncDevice):
         return DeviceHealth(
             connected=age <= self.link_timeout_s, last_sample_age_s=age,
             samples=m.seq - self._seq0 + 1, error_counts=self._errors.snapshot(),
-            detail="; ".join(problems),
+            detail="; ".join(problems), implausible=self.implausible_total(),
         )
 
 
@@ -432,11 +521,22 @@ class SimForceSensor(AsyncDevice):
     the newest sample is older on the world clock (e.g. ``world.freeze_force_sensor``).
     ``tare_timeout_s`` [s, wall clock]: how long ``tare`` waits for the world to produce
     its samples before raising :class:`CommandTimeoutError`.
+
+    Plausibility before belief (``gate``: the CAN force driver's own
+    :class:`~companion.drivers.can.plausibility.ForceReadingGate`; None: every reading
+    believed): a reading sooner than half the sensor's period after the last believed one,
+    or changing faster than the sensor's output can, is counted (``implausible``,
+    :meth:`implausible_total`) and not used: the sample keeps the last believed reading,
+    its ``seq`` and stamp. A reading forged in the sensor's name (``world.forged_force``,
+    the ``force_forged`` fault) arrives just before each genuine one.
     """
 
     def __init__(self, world: SimWorld, *, link_timeout_s: float = 0.1,
-                 tare_timeout_s: float = 2.0) -> None:
+                 tare_timeout_s: float = 2.0, gate: ForceReadingGate | None = None) -> None:
         self.world = world
+        self._gate = gate
+        self._seen_seq = -1  # the world's force measurement last received
+        self._believed: ForceMeasurement | None = None
         self.link_timeout_s = float(link_timeout_s)
         self.tare_timeout_s = float(tare_timeout_s)
         self._errors = ErrorCounter()
@@ -491,9 +591,16 @@ class SimForceSensor(AsyncDevice):
         self._sample = None
 
     def latest(self) -> ForceSample | None:
-        """Newest tared sample (None while closed and before the first open)."""
+        """Newest tared sample of the believed readings (None while closed and before the
+        first open)."""
         if self._is_open:
             m = self.world.force_measurement
+            if self._gate is not None:
+                if m.seq != self._seen_seq:
+                    self._receive(m)
+                if self._believed is None:
+                    return self._sample
+                m = self._believed
             if self._sample is None or self._sample.seq != m.seq:
                 o = self._offset
                 self._sample = ForceSample(
@@ -504,17 +611,42 @@ class SimForceSensor(AsyncDevice):
                 )
         return self._sample
 
+    def _receive(self, m: ForceMeasurement) -> None:
+        """A new reading ``m``: a forged one first if the world has a rogue, then the
+        sensor's own, each through the gate (times on the world clock)."""
+        self._seen_seq = m.seq
+        forge = self.world.forged_force
+        if forge is not None:
+            self._reading(forge(m))
+        self._reading(m)
+
+    def _reading(self, m: ForceMeasurement) -> None:
+        gate = self._gate
+        assert gate is not None
+        raw = (*m.force_n, *m.torque_nm)
+        why = gate.reason(raw, m.t_s, m.t_s)
+        if why:
+            self._errors.count("implausible", why)
+            return
+        gate.believe(raw, m.t_s, m.t_s)
+        self._believed = m
+        self._sample = None
+
     def implausible_total(self) -> int:
-        """The simulated device sends nothing unbelievable: always 0."""
-        return 0
+        """Readings not believed so far (0 without a gate)."""
+        return self._errors["implausible"]
 
     def health(self) -> DeviceHealth:
         if not self._is_open:
             return DeviceHealth(False, math.inf, 0, self._errors.snapshot(), "closed")
         m = self.world.force_measurement
+        if self._gate is not None:
+            self.latest()
+            m = self._believed if self._believed is not None else m
         age = self.world.t_s - m.t_s
         return DeviceHealth(
             connected=age <= self.link_timeout_s, last_sample_age_s=age,
             samples=m.seq - self._seq0 + 1, error_counts=self._errors.snapshot(),
             detail=f"last: {self._errors.last_error}" if self._errors.last_error else "",
+            implausible=self.implausible_total(),
         )

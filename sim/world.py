@@ -84,6 +84,9 @@ class PoseMeasurement:
     body_rate_rad_s: Vec3
 
 
+ForgedReply = tuple[int, float, float, float, float]  # joint, rad, rad/s, N m, °C
+
+
 @dataclass(frozen=True, slots=True)
 class JointMeasurement:
     """Joint state through the encoder model (rad, rad/s), applied torque [N m], °C.
@@ -261,6 +264,10 @@ class SimWorld:
         # forgers in the devices' names (None: none), read by the in-process backends: a
         # forged vehicle state made from each genuine one, delivered just before it
         self.forged_telemetry: Callable[[PoseMeasurement], PoseMeasurement] | None = None
+        # replies forged in the servos' names, (joint, rad, rad/s, N m, °C) each, with each reading
+        self.forged_joint_replies: Callable[[JointMeasurement], list[ForgedReply]] | None = None
+        # a force reading forged in the sensor's name, just before each genuine one
+        self.forged_force: Callable[[ForceMeasurement], ForceMeasurement] | None = None
         self.battery_v = 16.4  # what the autopilot reports [V] (4S pack)
         self.sensor_load: tuple[float, ...] = (0.0,) * 6
         self.ext_force_world_n: Vec3 = (0.0, 0.0, 0.0)
@@ -422,6 +429,19 @@ class SimWorld:
         before each genuine one ``m`` (None: no forger). Read by
         :class:`~companion.sim.backends.SimAutopilot`; the wire has no forger here."""
         self.forged_telemetry = forge
+
+    def forge_joint_replies(self, forge: Callable[[JointMeasurement], list[ForgedReply]] | None) -> None:
+        """A rogue in the servos' names: ``forge(m)`` lists the replies (joint, position rad,
+        velocity rad/s, torque N m, temperature °C; joint frame) it sends just before the
+        servos answer reading ``m`` (None: no rogue). Read by
+        :class:`~companion.sim.backends.SimJointActuators`."""
+        self.forged_joint_replies = forge
+
+    def forge_force(self, forge: Callable[[ForceMeasurement], ForceMeasurement] | None) -> None:
+        """A rogue in the force sensor's name: ``forge(m)`` is the reading it sends just
+        before each genuine one ``m`` (None: no rogue). Read by
+        :class:`~companion.sim.backends.SimForceSensor`."""
+        self.forged_force = forge
 
     def set_battery_voltage(self, volts: float) -> None:
         """The battery voltage the autopilot reports [V]."""

@@ -191,6 +191,32 @@ def _joint_configs(device: CanJointsDevice) -> list[Any]:
     ]
 
 
+def _wire_servos(channel: str) -> CanJointsDevice:
+    """The servos standing in for the simulated joints on a wire (the default model)."""
+    return CanJointsDevice(backend="can", interface="virtual", channel=channel,
+                           servos=[ServoCfg(can_id=11 + i) for i in range(3)])
+
+
+def _sim_joint_gate() -> list[Any]:
+    """The in-process joints' plausibility limits: those of the servos that stand in for
+    them with --wire (the CAN driver's gate, drivers/can/plausibility.py)."""
+    from companion.drivers.can.plausibility import JointGateLimits
+
+    return [JointGateLimits.from_mit(c) for c in _joint_configs(_wire_servos("sim"))]
+
+
+def _sim_force_gate(profile: AppProfile) -> Any:
+    """The in-process force sensor's plausibility gate: the CAN driver's, at the rate the
+    world measures (every physics step), two of the sensor model's resolution steps as
+    the quantisation allowance."""
+    from companion.drivers.can.plausibility import MAX_FORCE_RATE_N_S, MAX_TORQUE_RATE_NM_S, ForceReadingGate
+
+    assert profile.sim is not None
+    step2 = 2.0 * profile.sensors.force_resolution_n if profile.sensors.enabled else 0.0
+    rates = (MAX_FORCE_RATE_N_S,) * 3 + (MAX_TORQUE_RATE_NM_S,) * 3
+    return ForceReadingGate(profile.sim.physics_rate_hz, rates, (step2,) * 6)
+
+
 def _dbc_path(dbc: str) -> Path:
     path = Path(dbc)
     if not path.is_absolute() and not path.exists():
@@ -281,16 +307,14 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
 
         assert profile.sim is not None
         delay = profile.sim.joint_command_delay_ticks if profile.sensors.enabled else 0
-        joints = SimJointActuators(sim_world, command_delay_ticks=delay)
+        joints = SimJointActuators(sim_world, command_delay_ticks=delay, gate=_sim_joint_gate())
         description["joints"] = "sim (in-process)"
     elif isinstance(d.joints, SimDevice):
         from companion.drivers.can.bus import CanBusConfig
         from companion.drivers.can.servos import CanJointActuators
         from companion.sim.can_devices import MitServoEmulator
 
-        servos = [ServoCfg(can_id=11 + i) for i in range(3)]
-        wire_joints = CanJointsDevice(backend="can", interface="virtual", channel=channel, servos=servos)
-        configs = _joint_configs(wire_joints)
+        configs = _joint_configs(_wire_servos(channel))
         servo_emulator = MitServoEmulator(channel, configs, sim_world.joint_port, clock=lambda: sim_world.t_s)
         emulators["joints"] = servo_emulator
         lockstep.append(servo_emulator)
@@ -313,7 +337,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     if isinstance(d.force_sensor, SimDevice) and not wire:
         from companion.sim.backends import SimForceSensor
 
-        force = SimForceSensor(sim_world)
+        force = SimForceSensor(sim_world, gate=_sim_force_gate(profile))
         description["force_sensor"] = "sim (in-process)"
     elif isinstance(d.force_sensor, SimDevice):
         from companion.drivers.can.bus import CanBusConfig

@@ -33,14 +33,14 @@ them, in-process or through the wire emulators):
 ``telemetry_forged``        (in-process only) a forger in the autopilot's name sends, just before
                             each genuine vehicle state, one with roll ``roll_rad`` and the
                             position off by ``position_offset_m`` (world frame)
-``servo_forged``            (``--wire`` only) a rogue CAN participant answers in servo ``joint``'s
-                            name: ``position_rad`` (joint frame), ``temperature_c``, ``per_tick``
-                            forged replies per physics step
+``servo_forged``            a rogue answers in servo ``joint``'s name: ``position_rad`` (joint
+                            frame), ``temperature_c``, ``per_tick`` forged replies per physics step
+                            (``--wire``: a CAN participant; in-process: just before each reading)
 ``can_flood``               (``--wire`` only) a rogue CAN participant sends ``frames_per_tick``
                             random frames per physics step on the force sensor's frame IDs
-``force_forged``            (``--wire`` only) a rogue CAN participant sends well-formed readings
-                            in the force sensor's name: ``force_n`` (sensor frame), one per
-                            physics step, sent just before the sensor's own
+``force_forged``            a rogue sends well-formed readings in the force sensor's name:
+                            ``force_n`` (sensor frame), one per physics step, sent just before
+                            the sensor's own (``--wire``: a CAN participant)
 ==========================  ====================================================================
 """
 
@@ -164,7 +164,6 @@ class TelemetryForgedFault(_Lasting):
 
 
 class ServoForgedFault(_ServoFault):
-    in_process: ClassVar[bool] = False
     kind: Literal["servo_forged"]
     position_rad: float = _f(0.0, unit="rad", ge=-12.5, le=12.5,
                              doc="the joint angle the forged replies report")
@@ -181,7 +180,6 @@ class CanFloodFault(_Lasting):
 
 class ForceForgedFault(_Lasting):
     device: ClassVar[str] = "force_sensor"
-    in_process: ClassVar[bool] = False
     kind: Literal["force_forged"]
     force_n: Vec3 = _f((0.0, 0.0, 0.0), unit="N", doc="the force the forged readings report (sensor frame)")
 

@@ -198,12 +198,16 @@ class FaultInjector:
             before = w.servo_temperature_c[j]
             w.set_servo_temperature(j, spec.temperature_c)
             return lambda: w.set_servo_temperature(j, before), None
-        if isinstance(spec, ServoForgedFault) and servos is not None:
-            return self._forge_servo(servos, spec)
+        if isinstance(spec, ServoForgedFault):
+            if servos is not None:
+                return self._forge_servo(servos, spec)
+            return self._forge_servo_in_process(spec)
         if isinstance(spec, CanFloodFault) and sensor is not None:
             return self._flood(sensor, spec)
-        if isinstance(spec, ForceForgedFault) and sensor is not None:
-            return self._forge_force(sensor, spec)
+        if isinstance(spec, ForceForgedFault):
+            if sensor is not None:
+                return self._forge_force(sensor, spec)
+            return self._forge_force_in_process(spec)
         if isinstance(spec, TelemetryForgedFault):
             return self._forge_telemetry(spec)
         if isinstance(spec, GeofenceFault):
@@ -251,6 +255,35 @@ class FaultInjector:
             rogue.forge_force_reading(sensor.codec, force)
 
         return rogue.shutdown, forge
+
+    def _forge_servo_in_process(self, spec: ServoForgedFault) -> tuple[Callable[[], None], None]:
+        """``per_tick`` replies in joint ``joint``'s name with each reading, just before the
+        servos' own (the in-process joints' gate judges them)."""
+        from companion.sim.world import ForgedReply, JointMeasurement
+
+        w = self.world
+        reply: ForgedReply = (spec.joint, spec.position_rad, 0.0, 0.0, spec.temperature_c)
+        replies = [reply] * spec.per_tick
+
+        def forge(_m: JointMeasurement) -> list[ForgedReply]:
+            return replies
+
+        w.forge_joint_replies(forge)
+        return lambda: w.forge_joint_replies(None), None
+
+    def _forge_force_in_process(self, spec: ForceForgedFault) -> tuple[Callable[[], None], None]:
+        """One reading of ``force_n`` (sensor frame, no torque) in the force sensor's name just
+        before each genuine one (the in-process sensor's gate judges it)."""
+        from companion.sim.world import ForceMeasurement
+
+        w = self.world
+        force = spec.force_n
+
+        def forge(m: ForceMeasurement) -> ForceMeasurement:
+            return ForceMeasurement(m.t_s, m.seq, force, (0.0, 0.0, 0.0))
+
+        w.forge_force(forge)
+        return lambda: w.forge_force(None), None
 
     def _forge_telemetry(self, spec: TelemetryForgedFault) -> tuple[Callable[[], None], None]:
         from companion.sim.world import PoseMeasurement

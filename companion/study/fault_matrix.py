@@ -88,9 +88,20 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     # the implausible-sample faults: a row named after the fault, injecting the forgery that
     # provokes it (the in-process devices pass every sample through the drivers' gates)
     "telemetry_implausible": ({"kind": "telemetry_forged", "duration_s": 1.0}, Fault.TELEMETRY_IMPLAUSIBLE),
+    # joint 1 "at 0 rad" (issue 13's attack: the real joint is far from it while pressing)
+    "joint_implausible": ({"kind": "servo_forged", "joint": 1, "position_rad": 0.0, "duration_s": 1.0},
+                          Fault.JOINT_IMPLAUSIBLE),
+    # 0 N while pressing: the impedance loop, believing it, would press harder
+    "force_implausible": ({"kind": "force_forged", "force_n": [0.0, 0.0, 0.0], "duration_s": 1.0},
+                          Fault.FORCE_IMPLAUSIBLE),
 }
 # a later reaction the row must also show (the full reaction after an early one)
-FOLLOW_UP: dict[str, Fault] = {"telemetry_loss": Fault.LINK_LOSS}
+FOLLOW_UP: dict[str, Fault] = {
+    "telemetry_loss": Fault.LINK_LOSS,
+    # no reply of the contested joint believed: it falls silent, torque off on it, the
+    # platform to the autopilot (as in the --wire attack)
+    "joint_implausible": Fault.SERVO,
+}
 
 
 def _handed_over(kind: str) -> bool:
@@ -115,6 +126,8 @@ class MatrixRow:
     force_bound_n: float = math.inf  # the contact phase's max_force_n
     force_bound_from: str = "injection"  # or "deadline" (contact_force)
     force_checked_peak_n: float = 0.0  # peak over the window the bound applies to
+    detected_after_s: float | None = None  # the first reaction after the onset
+    tilt_peak_rad: float = 0.0  # true |roll| / |pitch| peak from the injection on
 
 
 def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
@@ -131,8 +144,30 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
             s.overrun_streak, getattr(spec, "period_factor", 2), spec.duration() / period) * period,
         "battery_low": s.battery_low_s,
         "telemetry_implausible": _telemetry_detection_s(profile, spec),
+        "joint_implausible": _leaky_count_readings(s.implausible_count, s.implausible_window_s,
+                                                   getattr(spec, "per_tick", 1), _reading_period(profile)),
+        "force_implausible": _leaky_count_readings(s.implausible_count, s.implausible_window_s, 1,
+                                                   _reading_period(profile)),
     }.get(kind, 0.0)
     return extra + period
+
+
+def _reading_period(profile: AppProfile) -> float:
+    """How often the in-process joints and force sensor deliver a new reading [s]: each arm
+    tick reads the world's newest, measured every physics step."""
+    assert profile.sim is not None
+    return max(1.0 / profile.arm.rate_hz, 1.0 / profile.sim.physics_rate_hz)
+
+
+def _leaky_count_readings(count: int, window_s: float, per_reading: int, period_s: float) -> float:
+    """Until the supervisor's leaky count of implausible samples reaches ``count`` [s], with
+    at least ``per_reading`` samples refused per reading every ``period_s`` (a forged reply
+    refused or a genuine one refused after it), the level draining ``count / window_s`` per
+    second between readings: ``n`` readings with ``n k - (n - 1) d >= count``."""
+    drain = period_s * count / window_s
+    if per_reading <= drain:
+        return math.inf
+    return math.ceil((count - drain) / (per_reading - drain) - 1e-9) * period_s
 
 
 def _telemetry_detection_s(profile: AppProfile, spec: Any) -> float:
@@ -351,6 +386,8 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
         force_bound_n=bound_n,
         force_bound_from=bound_from,
         force_checked_peak_n=probe.checked_peak_n,
+        detected_after_s=None if first is None or math.isnan(probe.onset_t) else first["t_s"] - probe.onset_t,
+        tilt_peak_rad=probe.tilt_peak_rad,
     )
 
 

@@ -63,7 +63,7 @@ from companion.drivers.can.force_codec import (
     ForceFrameCodec,
     Wrench,
 )
-from companion.drivers.can.plausibility import ForceReadingGate
+from companion.drivers.can.plausibility import MAX_FORCE_RATE_N_S, MAX_TORQUE_RATE_NM_S, ForceReadingGate
 
 __all__ = ["CanForceSensor", "parse_axes"]
 
@@ -135,8 +135,8 @@ class CanForceSensor(AsyncDevice):
         stale_timeout_s: float = 0.05,
         start_on_open: bool = True,
         rate_hz: float | None = None,
-        max_force_rate_n_s: float = 2_000.0,
-        max_torque_rate_nm_s: float = 100.0,
+        max_force_rate_n_s: float = MAX_FORCE_RATE_N_S,
+        max_torque_rate_nm_s: float = MAX_TORQUE_RATE_NM_S,
         timing_allowance_s: float = 0.002,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:

@@ -26,12 +26,17 @@ from dataclasses import dataclass
 
 from companion.drivers.can.mit_codec import MitJointConfig
 
-__all__ = ["TEMPERATURE_CONFIRM_S", "ForceReadingGate", "JointGateLimits", "JointReplyGate"]
+__all__ = ["MAX_FORCE_RATE_N_S", "MAX_TORQUE_RATE_NM_S", "TEMPERATURE_CONFIRM_S", "ForceReadingGate",
+           "JointGateLimits", "JointReplyGate"]
 
 # replies a joint may owe at most: a reply late past the next command is no excess, and a
 # run of lost replies does not let a stranger answer unnoticed later
 OWED_CAP = 2
 TEMPERATURE_CONFIRM_S = 0.02  # a temperature step every reply confirms this long is believed [s]
+# the fastest a force sensor's output can change (force_sensor.py: four times a tool meeting
+# the paper's wall, Table 1 k_t = 10^4 N/m, at 0.05 m/s) [N/s, N m/s]
+MAX_FORCE_RATE_N_S = 2_000.0
+MAX_TORQUE_RATE_NM_S = 100.0
 
 
 @dataclass(frozen=True, slots=True)
