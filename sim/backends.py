@@ -494,7 +494,8 @@ class SimJointActuators(AsyncDevice):
         """connected = open and every joint read within ``link_timeout_s`` (world clock);
         ``last_sample_age_s`` = age of the oldest joint's newest reading."""
         if not self._is_open:
-            return DeviceHealth(False, math.inf, 0, self._errors.snapshot(), "closed")
+            return DeviceHealth(False, math.inf, 0, self._errors.snapshot(), "closed",
+                                implausible=self.implausible_total())
         m = self.world.joint_measurement
         if self._gate is None:
             self._observe(m.temperature_c, m.error_code)
@@ -638,7 +639,8 @@ class SimForceSensor(AsyncDevice):
 
     def health(self) -> DeviceHealth:
         if not self._is_open:
-            return DeviceHealth(False, math.inf, 0, self._errors.snapshot(), "closed")
+            return DeviceHealth(False, math.inf, 0, self._errors.snapshot(), "closed",
+                                implausible=self.implausible_total())
         m = self.world.force_measurement
         if self._gate is not None:
             self.latest()

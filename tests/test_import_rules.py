@@ -76,6 +76,7 @@ RULES: dict[str, tuple[Path, tuple[str, ...], tuple[str, ...]]] = {
             "companion.drivers.can.codec_errors",
             # the drivers' pure plausibility gates: the in-process backends believe no more
             "companion.drivers.mavlink.plausibility",
+            "companion.drivers.can.plausibility",
             "can",
             "cantools",
             "pymavlink",

@@ -467,3 +467,49 @@ def test_the_autopilots_own_failsafe_is_reported_as_its_decision() -> None:
             assert ap.status().autopilot_decision == ""
 
     asyncio.run(scenario())
+
+
+def test_the_apps_in_process_devices_refuse_forged_samples_and_count_them() -> None:
+    """The app's in-process devices (runtime.devices) pass every sample through the drivers'
+    own plausibility gates: forged vehicle states (roll 3 rad, +0.5 m), forged replies of
+    joint 1 at 1 rad and forged force readings of 40 N, landed as the fault kinds land them
+    (safety.injection), are counted and never used; the genuine samples still are, and
+    before the forgers start nothing is refused."""
+    from companion.profiles.app_profile import load_app_profile
+    from companion.runtime.devices import build_devices
+    from companion.safety.injection import FaultInjector
+
+    start = 0.0105
+    faults = [{"kind": "telemetry_forged", "at_s": start},
+              {"kind": "servo_forged", "at_s": start, "joint": 1, "position_rad": 1.0},
+              {"kind": "force_forged", "at_s": start, "force_n": [40.0, 0.0, 0.0]}]
+    profile = load_app_profile(None, [], faults)
+    devices = build_devices(profile)
+    world, ap, joints, force = devices.world, devices.autopilot, devices.joints, devices.force_sensor
+    assert world is not None
+    assert isinstance(ap, SimAutopilot) and isinstance(joints, SimJointActuators)
+    injector = FaultInjector(profile.faults, world, {}, lambda kind, text: None)
+    seen: list[tuple[float, float, float, float, int, int, int]] = []
+
+    async def scenario() -> None:
+        async with ap, joints, force:
+            for _ in range(40):  # 40 ms at 1 kHz: the forgers from 11 ms on
+                world.step(0.001)
+                injector.tick(world.t_s, {})
+                s, j, f = ap.latest_state(), joints.latest(), force.latest()
+                assert s is not None and j is not None and f is not None
+                seen.append((s.attitude_rad[0], s.position_m[0] - float(world.plant.position_m[0]),
+                             j.position_rad[1], f.force_n[0], ap.link_status().implausible,
+                             joints.implausible_total(), force.implausible_total()))
+
+    asyncio.run(scenario())
+    before = [x for k, x in enumerate(seen) if k < 10]
+    assert all(x[4:] == (0, 0, 0) for x in before), before
+    roll, dx, q1, fx, n_state, n_joint, n_force = zip(*seen, strict=True)
+    assert max(map(abs, roll)) < 0.1 and max(map(abs, dx)) < 0.01  # the truth, never the forger's
+    assert max(map(abs, q1)) < 0.1 and max(map(abs, fx)) < 1.0
+    forged = len(seen) - 10  # one forged sample of each kind per step
+    assert n_state[-1] == 2 * forged  # attitude and position refused
+    assert n_force[-1] == forged
+    assert n_joint[-1] >= forged and joints.implausible_counts[0] == joints.implausible_counts[2] == 0
+    assert force.health().implausible == n_force[-1] and joints.health().implausible == n_joint[-1]
