@@ -27,6 +27,7 @@ from companion.study.fault_matrix import (
     FOLLOW_UP,
     MATRIX,
     MATRIX_MISSION,
+    MAX_TILT_RAD,
     _log_problems,
     force_bound,
     run_matrix,
@@ -91,7 +92,9 @@ def _check_row(row: dict[str, Any], out: Path) -> None:
     if kind != "contact_force":
         assert row["force_checked_peak_n"] == row["force_peak_n"]
     summary = json.loads((out / kind / "summary.json").read_text())
-    assert summary["faults_injected"][0]["kind"] == kind
+    # a row named after the supervisor's fault injects the kind that provokes it
+    assert summary["faults_injected"][0]["kind"] == MATRIX[kind][0].get("kind", kind)
+    assert row["tilt_peak_rad"] <= MAX_TILT_RAD and 0.0 <= row["detected_after_s"] <= row["deadline_s"]
     assert summary["reactions"][0]["fault"] == row["detected"]
     assert summary["aborted_reason"].startswith(row["detected"])
     if kind in FOLLOW_UP:

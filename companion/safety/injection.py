@@ -5,7 +5,9 @@ fault starts when its time comes and is undone when its ``duration_s`` has passe
 Where it lands:
 
 * in-process (``--sim``): the :class:`~companion.sim.world.SimWorld` hooks (the sim
-  backends read the world);
+  backends read the world); ``telemetry_forged``, ``servo_forged`` and ``force_forged``
+  install the world's forgers, whose samples the in-process backends receive just before
+  each genuine one and pass through the drivers' plausibility gates;
 * with ``--wire``: the wire emulators for what travels on a wire (the vehicle emulator's
   link, telemetry, mode and battery; the servo emulators' replies, error codes and
   temperatures; the force-sensor emulator's stream), the world for what is physical (the

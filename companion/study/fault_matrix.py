@@ -1,8 +1,12 @@
 """The fault matrix: every fault kind injected into one short flight in simulation.
 
 ``companion scenario faults [--out DIR]`` flies ``config/missions/fault-matrix.yaml``
-in-process, as fast as the machine allows, once per fault kind, with the fault starting
-1.5 s into the contact phase (in the hold), and checks each flight:
+in-process, as fast as the machine allows, once per row of :data:`MATRIX`, with the fault
+starting 1.5 s into the contact phase (in the hold), and checks each flight. A row is a
+fault kind, or a fault of the supervisor's named with the kind that provokes it
+(``telemetry_implausible``: ``telemetry_forged``; ``joint_implausible``: ``servo_forged``;
+``force_implausible``: ``force_forged``; the in-process devices pass every sample through
+the drivers' plausibility gates, so the forgeries are refused and counted as on the wire):
 
 * the supervisor reported the fault the kind should provoke (``telemetry_loss``:
   ``pose_stale`` while pressing, then ``link_loss``), the app raised nothing;
