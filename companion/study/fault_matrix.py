@@ -54,6 +54,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
+from companion.drivers.can.plausibility import TEMPERATURE_CONFIRM_S
 from companion.flightlog.recorder import read_log
 from companion.mission.phases import ContactPhase, Mission, load_mission
 from companion.mission.runner import ArmMode
@@ -78,7 +79,10 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     "penetration": ({}, Fault.PENETRATION),
     "force_stale": ({"duration_s": 0.5}, Fault.FORCE_SENSOR),
     "force_nan": ({"duration_s": 0.5}, Fault.FORCE_SENSOR),
-    "force_jump": ({"duration_s": 0.5}, Fault.FORCE_SENSOR),
+    # a 20 N step is beyond what the sensor's output can do between two readings (the force
+    # gate: 6 N in 1 ms), so the readings are refused first; once the bound has grown with
+    # the time since the last believed one the step is believed and the jump rule fires
+    "force_jump": ({"duration_s": 0.5}, Fault.FORCE_IMPLAUSIBLE),
     "servo_silent": ({"duration_s": 1.0}, Fault.SERVO),
     "servo_error": ({"duration_s": 1.0}, Fault.SERVO),
     "servo_over_temperature": ({"duration_s": 1.0}, Fault.SERVO),
@@ -105,6 +109,7 @@ FOLLOW_UP: dict[str, Fault] = {
     # no reply of the contested joint believed: it falls silent, torque off on it, the
     # platform to the autopilot (as in the --wire attack)
     "joint_implausible": Fault.SERVO,
+    "force_jump": Fault.FORCE_SENSOR,
 }
 
 
@@ -144,6 +149,8 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
         "contact_force": force_delay,
         "force_stale": s.force_stale_s,
         "servo_silent": s.servo_silent_s,
+        # a temperature step is believed once every reply confirmed it this long
+        "servo_over_temperature": TEMPERATURE_CONFIRM_S,
         "arm_overrun": _overrun_detection_periods(
             s.overrun_streak, getattr(spec, "period_factor", 2), spec.duration() / period) * period,
         "battery_low": s.battery_low_s,
@@ -152,6 +159,8 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
                                                    getattr(spec, "per_tick", 1), _reading_period(profile)),
         "force_implausible": _leaky_count_readings(s.implausible_count, s.implausible_window_s, 1,
                                                    _reading_period(profile)),
+        "force_jump": _leaky_count_readings(s.implausible_count, s.implausible_window_s, 1,
+                                            _reading_period(profile)),
     }.get(kind, 0.0)
     return extra + period
 
