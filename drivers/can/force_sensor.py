@@ -30,10 +30,11 @@ move) when
   plus two counts since the last believed reading, or a torque component by more than
   ``max_torque_rate_nm_s * (...)``: faster than the sensor's output can change.
 
-``health().implausible`` counts those with the frames that are no proper reading
-(``sequence``: a torn or out-of-order frame pair, ``unexpected_response``, ``decode``),
-which is what a stranger on the sensor's IDs produces; the safety supervisor turns a run
-of them into ``force_implausible``.
+The rules are :class:`~companion.drivers.can.plausibility.ForceReadingGate`'s (shared with
+the in-process simulated sensor). ``health().implausible`` counts those with the frames
+that are no proper reading (``sequence``: a torn or out-of-order frame pair,
+``unexpected_response``, ``decode``), which is what a stranger on the sensor's IDs
+produces; the safety supervisor turns a run of them into ``force_implausible``.
 """
 
 from __future__ import annotations

@@ -41,8 +41,10 @@ age keeps growing) when
   commands: a servo reports the torque it was asked for, or less (voltage limit at speed,
   firmware timeout), never much more or the opposite sign.
 
-A real reply arriving after forged ones is still compared with the last believed reply,
-and the bounds grow with ``dt``, so a joint that really moved is believed again.
+The rules are :class:`~companion.drivers.can.plausibility.JointReplyGate`'s (shared with the
+in-process simulated joints). A real reply arriving after forged ones is still compared
+with the last believed reply, and the bounds grow with ``dt``, so a joint that really
+moved is believed again.
 
 Two senders in one joint's name: a servo in MIT mode answers every frame sent to it once,
 never on its own. A reply beyond the frames sent to the joint (``excess_reply``; what it
