@@ -135,19 +135,26 @@ def _autopilot_model_fields(profile: AppProfile) -> dict[str, Any]:
     return {n: getattr(base, n) for n in names}
 
 
-def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
-             ) -> Autopilot:
-    from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
+def _telemetry_limits(profile: AppProfile) -> Any:
+    """The telemetry plausibility gate's limits from ``safety.telemetry`` (the MAVLink
+    driver's and the in-process autopilot's gate alike)."""
     from companion.drivers.mavlink.plausibility import PlausibilityLimits
 
-    rate = device.telemetry_rate_hz
     tp = profile.safety.telemetry
-    limits = PlausibilityLimits(
+    return PlausibilityLimits(
         max_rate_rad_s=tp.max_rate_rad_s, max_angular_accel_rad_s2=tp.max_angular_accel_rad_s2,
         max_speed_m_s=tp.max_speed_m_s, max_accel_m_s2=tp.max_accel_m_s2,
         attitude_margin_rad=tp.attitude_margin_rad, rate_margin_rad_s=tp.rate_margin_rad_s,
         position_margin_m=tp.position_margin_m, velocity_margin_m_s=tp.velocity_margin_m_s,
         enabled=tp.enabled)
+
+
+def _mavlink(device: MavlinkDevice, profile: AppProfile, clock: Callable[[], float] = time.monotonic
+             ) -> Autopilot:
+    from companion.drivers.mavlink.autopilot import MavlinkAutopilot, MavlinkConfig
+
+    rate = device.telemetry_rate_hz
+    limits = _telemetry_limits(profile)
     rates = {"ATTITUDE": rate, "ATTITUDE_QUATERNION": 0.0, "LOCAL_POSITION_NED": rate, "SYS_STATUS": 2.0,
              "GPS_RAW_INT": 1.0}  # the GPS fix the preflight reports while it waits for the EKF
     config = MavlinkConfig(
@@ -182,6 +189,32 @@ def _joint_configs(device: CanJointsDevice) -> list[Any]:
         )
         for s in device.servos
     ]
+
+
+def _wire_servos(channel: str) -> CanJointsDevice:
+    """The servos standing in for the simulated joints on a wire (the default model)."""
+    return CanJointsDevice(backend="can", interface="virtual", channel=channel,
+                           servos=[ServoCfg(can_id=11 + i) for i in range(3)])
+
+
+def _sim_joint_gate() -> list[Any]:
+    """The in-process joints' plausibility limits: those of the servos that stand in for
+    them with --wire (the CAN driver's gate, drivers/can/plausibility.py)."""
+    from companion.drivers.can.plausibility import JointGateLimits
+
+    return [JointGateLimits.from_mit(c) for c in _joint_configs(_wire_servos("sim"))]
+
+
+def _sim_force_gate(profile: AppProfile) -> Any:
+    """The in-process force sensor's plausibility gate: the CAN driver's, at the rate the
+    world measures (every physics step), two of the sensor model's resolution steps as
+    the quantisation allowance."""
+    from companion.drivers.can.plausibility import MAX_FORCE_RATE_N_S, MAX_TORQUE_RATE_NM_S, ForceReadingGate
+
+    assert profile.sim is not None
+    step2 = 2.0 * profile.sensors.force_resolution_n if profile.sensors.enabled else 0.0
+    rates = (MAX_FORCE_RATE_N_S,) * 3 + (MAX_TORQUE_RATE_NM_S,) * 3
+    return ForceReadingGate(profile.sim.physics_rate_hz, rates, (step2,) * 6)
 
 
 def _dbc_path(dbc: str) -> Path:
@@ -219,7 +252,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
         from companion.sim.backends import SimAutopilot
 
         stream_hz = profile.sensors.pose_stream_hz if profile.sensors.enabled else None
-        autopilot = SimAutopilot(sim_world, stream_hz=stream_hz)
+        autopilot = SimAutopilot(sim_world, stream_hz=stream_hz, plausibility=_telemetry_limits(profile))
         description["autopilot"] = "sim (in-process)"
     elif isinstance(d.autopilot, SimDevice):
         from companion.drivers.mavlink.autopilot import load_signing_key
@@ -274,16 +307,14 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
 
         assert profile.sim is not None
         delay = profile.sim.joint_command_delay_ticks if profile.sensors.enabled else 0
-        joints = SimJointActuators(sim_world, command_delay_ticks=delay)
+        joints = SimJointActuators(sim_world, command_delay_ticks=delay, gate=_sim_joint_gate())
         description["joints"] = "sim (in-process)"
     elif isinstance(d.joints, SimDevice):
         from companion.drivers.can.bus import CanBusConfig
         from companion.drivers.can.servos import CanJointActuators
         from companion.sim.can_devices import MitServoEmulator
 
-        servos = [ServoCfg(can_id=11 + i) for i in range(3)]
-        wire_joints = CanJointsDevice(backend="can", interface="virtual", channel=channel, servos=servos)
-        configs = _joint_configs(wire_joints)
+        configs = _joint_configs(_wire_servos(channel))
         servo_emulator = MitServoEmulator(channel, configs, sim_world.joint_port, clock=lambda: sim_world.t_s)
         emulators["joints"] = servo_emulator
         lockstep.append(servo_emulator)
@@ -306,7 +337,7 @@ def build_devices(profile: AppProfile, wire: bool = False) -> DeviceSet:
     if isinstance(d.force_sensor, SimDevice) and not wire:
         from companion.sim.backends import SimForceSensor
 
-        force = SimForceSensor(sim_world)
+        force = SimForceSensor(sim_world, gate=_sim_force_gate(profile))
         description["force_sensor"] = "sim (in-process)"
     elif isinstance(d.force_sensor, SimDevice):
         from companion.drivers.can.bus import CanBusConfig

@@ -5,7 +5,9 @@ fault starts when its time comes and is undone when its ``duration_s`` has passe
 Where it lands:
 
 * in-process (``--sim``): the :class:`~companion.sim.world.SimWorld` hooks (the sim
-  backends read the world);
+  backends read the world); ``telemetry_forged``, ``servo_forged`` and ``force_forged``
+  install the world's forgers, whose samples the in-process backends receive just before
+  each genuine one and pass through the drivers' plausibility gates;
 * with ``--wire``: the wire emulators for what travels on a wire (the vehicle emulator's
   link, telemetry, mode and battery; the servo emulators' replies, error codes and
   temperatures; the force-sensor emulator's stream), the world for what is physical (the
@@ -42,6 +44,7 @@ from companion.safety.faults import (
     ServoForgedFault,
     ServoOverTemperatureFault,
     ServoSilentFault,
+    TelemetryForgedFault,
     _Fault,
     describe,
     start_time,
@@ -197,12 +200,18 @@ class FaultInjector:
             before = w.servo_temperature_c[j]
             w.set_servo_temperature(j, spec.temperature_c)
             return lambda: w.set_servo_temperature(j, before), None
-        if isinstance(spec, ServoForgedFault) and servos is not None:
-            return self._forge_servo(servos, spec)
+        if isinstance(spec, ServoForgedFault):
+            if servos is not None:
+                return self._forge_servo(servos, spec)
+            return self._forge_servo_in_process(spec)
         if isinstance(spec, CanFloodFault) and sensor is not None:
             return self._flood(sensor, spec)
-        if isinstance(spec, ForceForgedFault) and sensor is not None:
-            return self._forge_force(sensor, spec)
+        if isinstance(spec, ForceForgedFault):
+            if sensor is not None:
+                return self._forge_force(sensor, spec)
+            return self._forge_force_in_process(spec)
+        if isinstance(spec, TelemetryForgedFault):
+            return self._forge_telemetry(spec)
         if isinstance(spec, GeofenceFault):
             force, torque = w.ext_force_world_n, w.ext_torque_body_nm
             w.set_external_wrench(tuple(force[i] + spec.force_n[i] for i in range(3)), torque)
@@ -248,6 +257,49 @@ class FaultInjector:
             rogue.forge_force_reading(sensor.codec, force)
 
         return rogue.shutdown, forge
+
+    def _forge_servo_in_process(self, spec: ServoForgedFault) -> tuple[Callable[[], None], None]:
+        """``per_tick`` replies in joint ``joint``'s name with each reading, just before the
+        servos' own (the in-process joints' gate judges them)."""
+        from companion.sim.world import ForgedReply, JointMeasurement
+
+        w = self.world
+        reply: ForgedReply = (spec.joint, spec.position_rad, 0.0, 0.0, spec.temperature_c)
+        replies = [reply] * spec.per_tick
+
+        def forge(_m: JointMeasurement) -> list[ForgedReply]:
+            return replies
+
+        w.forge_joint_replies(forge)
+        return lambda: w.forge_joint_replies(None), None
+
+    def _forge_force_in_process(self, spec: ForceForgedFault) -> tuple[Callable[[], None], None]:
+        """One reading of ``force_n`` (sensor frame, no torque) in the force sensor's name just
+        before each genuine one (the in-process sensor's gate judges it)."""
+        from companion.sim.world import ForceMeasurement
+
+        w = self.world
+        force = spec.force_n
+
+        def forge(m: ForceMeasurement) -> ForceMeasurement:
+            return ForceMeasurement(m.t_s, m.seq, force, (0.0, 0.0, 0.0))
+
+        w.forge_force(forge)
+        return lambda: w.forge_force(None), None
+
+    def _forge_telemetry(self, spec: TelemetryForgedFault) -> tuple[Callable[[], None], None]:
+        from companion.sim.world import PoseMeasurement
+
+        w = self.world
+        roll, offset = spec.roll_rad, spec.position_offset_m
+
+        def forge(m: PoseMeasurement) -> PoseMeasurement:
+            p, a = m.position_m, m.attitude_rad
+            return PoseMeasurement(m.t_s, m.seq, (p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]),
+                                   m.velocity_m_s, (roll, a[1], a[2]), m.body_rate_rad_s)
+
+        w.forge_telemetry(forge)
+        return lambda: w.forge_telemetry(None), None
 
     def _wall_motion(self, spec: ContactForceFault | PenetrationFault, t0: float) -> Callable[[float], None]:
         wall = self.world.plant.wall

@@ -1,8 +1,12 @@
 """The fault matrix: every fault kind injected into one short flight in simulation.
 
 ``companion scenario faults [--out DIR]`` flies ``config/missions/fault-matrix.yaml``
-in-process, as fast as the machine allows, once per fault kind, with the fault starting
-1.5 s into the contact phase (in the hold), and checks each flight:
+in-process, as fast as the machine allows, once per row of :data:`MATRIX`, with the fault
+starting 1.5 s into the contact phase (in the hold), and checks each flight. A row is a
+fault kind, or a fault of the supervisor's named with the kind that provokes it
+(``telemetry_implausible``: ``telemetry_forged``; ``joint_implausible``: ``servo_forged``;
+``force_implausible``: ``force_forged``; the in-process devices pass every sample through
+the drivers' plausibility gates, so the forgeries are refused and counted as on the wire):
 
 * the supervisor reported the fault the kind should provoke (``telemetry_loss``:
   ``pose_stale`` while pressing, then ``link_loss``), the app raised nothing;
@@ -50,6 +54,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
+from companion.drivers.can.plausibility import TEMPERATURE_CONFIRM_S
 from companion.flightlog.recorder import read_log
 from companion.mission.phases import ContactPhase, Mission, load_mission
 from companion.mission.runner import ArmMode
@@ -74,7 +79,10 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     "penetration": ({}, Fault.PENETRATION),
     "force_stale": ({"duration_s": 0.5}, Fault.FORCE_SENSOR),
     "force_nan": ({"duration_s": 0.5}, Fault.FORCE_SENSOR),
-    "force_jump": ({"duration_s": 0.5}, Fault.FORCE_SENSOR),
+    # a 20 N step is beyond what the sensor's output can do between two readings (the force
+    # gate: 6 N in 1 ms), so the readings are refused first; once the bound has grown with
+    # the time since the last believed one the step is believed and the jump rule fires
+    "force_jump": ({"duration_s": 0.5}, Fault.FORCE_IMPLAUSIBLE),
     "servo_silent": ({"duration_s": 1.0}, Fault.SERVO),
     "servo_error": ({"duration_s": 1.0}, Fault.SERVO),
     "servo_over_temperature": ({"duration_s": 1.0}, Fault.SERVO),
@@ -85,9 +93,24 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     # 30 N along -y) slides the tool into the wall first, and the penetration limit (a safe
     # reaction too) fires before the fence is crossed
     "geofence": ({"force_n": [0.0, 0.0, 40.0]}, Fault.GEOFENCE),
+    # the implausible-sample faults: a row named after the fault, injecting the forgery that
+    # provokes it (the in-process devices pass every sample through the drivers' gates)
+    "telemetry_implausible": ({"kind": "telemetry_forged", "duration_s": 1.0}, Fault.TELEMETRY_IMPLAUSIBLE),
+    # joint 1 "at 0 rad" (issue 13's attack: the real joint is far from it while pressing)
+    "joint_implausible": ({"kind": "servo_forged", "joint": 1, "position_rad": 0.0, "duration_s": 1.0},
+                          Fault.JOINT_IMPLAUSIBLE),
+    # 0 N while pressing: the impedance loop, believing it, would press harder
+    "force_implausible": ({"kind": "force_forged", "force_n": [0.0, 0.0, 0.0], "duration_s": 1.0},
+                          Fault.FORCE_IMPLAUSIBLE),
 }
 # a later reaction the row must also show (the full reaction after an early one)
-FOLLOW_UP: dict[str, Fault] = {"telemetry_loss": Fault.LINK_LOSS}
+FOLLOW_UP: dict[str, Fault] = {
+    "telemetry_loss": Fault.LINK_LOSS,
+    # no reply of the contested joint believed: it falls silent, torque off on it, the
+    # platform to the autopilot (as in the --wire attack)
+    "joint_implausible": Fault.SERVO,
+    "force_jump": Fault.FORCE_SENSOR,
+}
 
 
 def _handed_over(kind: str) -> bool:
@@ -112,6 +135,8 @@ class MatrixRow:
     force_bound_n: float = math.inf  # the contact phase's max_force_n
     force_bound_from: str = "injection"  # or "deadline" (contact_force)
     force_checked_peak_n: float = 0.0  # peak over the window the bound applies to
+    detected_after_s: float | None = None  # the first reaction after the onset
+    tilt_peak_rad: float = 0.0  # true |roll| / |pitch| peak from the injection on
 
 
 def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
@@ -124,11 +149,49 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
         "contact_force": force_delay,
         "force_stale": s.force_stale_s,
         "servo_silent": s.servo_silent_s,
+        # a temperature step is believed once every reply confirmed it this long
+        "servo_over_temperature": TEMPERATURE_CONFIRM_S,
         "arm_overrun": _overrun_detection_periods(
             s.overrun_streak, getattr(spec, "period_factor", 2), spec.duration() / period) * period,
         "battery_low": s.battery_low_s,
+        "telemetry_implausible": _telemetry_detection_s(profile, spec),
+        "joint_implausible": _leaky_count_readings(s.implausible_count, s.implausible_window_s,
+                                                   getattr(spec, "per_tick", 1), _reading_period(profile)),
+        "force_implausible": _leaky_count_readings(s.implausible_count, s.implausible_window_s, 1,
+                                                   _reading_period(profile)),
+        "force_jump": _leaky_count_readings(s.implausible_count, s.implausible_window_s, 1,
+                                            _reading_period(profile)),
     }.get(kind, 0.0)
     return extra + period
+
+
+def _reading_period(profile: AppProfile) -> float:
+    """How often the in-process joints and force sensor deliver a new reading [s]: each arm
+    tick reads the world's newest, measured every physics step."""
+    assert profile.sim is not None
+    return max(1.0 / profile.arm.rate_hz, 1.0 / profile.sim.physics_rate_hz)
+
+
+def _leaky_count_readings(count: int, window_s: float, per_reading: int, period_s: float) -> float:
+    """Until the supervisor's leaky count of implausible samples reaches ``count`` [s], with
+    at least ``per_reading`` samples refused per reading every ``period_s`` (a forged reply
+    refused or a genuine one refused after it), the level draining ``count / window_s`` per
+    second between readings: ``n`` readings with ``n k - (n - 1) d >= count``."""
+    drain = period_s * count / window_s
+    if per_reading <= drain:
+        return math.inf
+    return math.ceil((count - drain) / (per_reading - drain) - 1e-9) * period_s
+
+
+def _telemetry_detection_s(profile: AppProfile, spec: Any) -> float:
+    """Until ``safety.telemetry.implausible_count`` parts of forged vehicle states are
+    refused [s]: one forged state per telemetry sample (the pose stream's period, or every
+    physics step), refused in each part it forges (the attitude; the position if offset)."""
+    assert profile.sim is not None
+    hz = profile.sensors.pose_stream_hz if profile.sensors.enabled else None
+    period = 1.0 / (hz or profile.sim.physics_rate_hz)
+    parts = 1 + any(getattr(spec, "position_offset_m", (0.0,)))
+    return math.ceil(profile.safety.telemetry.implausible_count / parts) * period
 
 
 def _overrun_detection_periods(streak: int, factor: int, lasting_periods: float) -> int:
@@ -275,6 +338,7 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
     """Fly the matrix mission once with ``kind`` injected; check it (see module docstring)."""
     params, expected = MATRIX[kind]
     entry = {"kind": kind, "after_phase": "contact", "at_s": FAULT_AT_S, **params}
+    injected = str(entry["kind"])  # the fault kind, where the row is named after its fault
     profile = load_app_profile(None, ["app.on_stop=hold", *overrides], [entry])
     mission: Mission = load_mission(MATRIX_MISSION, profile)
     spec = profile.faults[0]
@@ -317,7 +381,7 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
                         f"(the contact phase's max_force_n, from the {bound_from})")
     if probe.tilt_peak_rad > MAX_TILT_RAD:
         problems.append(f"the vehicle tilted to {probe.tilt_peak_rad:.2f} rad after the fault")
-    found = _log_problems(out_dir / "flight.mcap", summary, first["t_s"] if first else None, kind) \
+    found = _log_problems(out_dir / "flight.mcap", summary, first["t_s"] if first else None, injected) \
         if summary else ["no summary"]
     log_problems = [p for p in found if not p.startswith("loop:")]
     problems += found
@@ -335,6 +399,8 @@ def run_row(kind: str, out_dir: Path, overrides: Sequence[str] = ()) -> MatrixRo
         force_bound_n=bound_n,
         force_bound_from=bound_from,
         force_checked_peak_n=probe.checked_peak_n,
+        detected_after_s=None if first is None or math.isnan(probe.onset_t) else first["t_s"] - probe.onset_t,
+        tilt_peak_rad=probe.tilt_peak_rad,
     )
 
 
