@@ -54,6 +54,8 @@ from companion.sim.quadrotor import (
 
 __all__ = ["CoupledPlant"]
 
+_sin, _cos = math.sin, math.cos
+
 _E_Y = np.array([0.0, 1.0, 0.0])
 _LOWER_ONES = np.tril(np.ones((3, 3)))  # theta = S q
 
@@ -183,6 +185,7 @@ class CoupledPlant:
         self._lever_rows = tuple(tuple(float(v) for v in row) for row in lever)
         self._mass_list = tuple(float(v) for v in self._point_masses)
         self._length_tuple = tuple(float(v) for v in self._lengths)
+        self._half_lengths = tuple(0.5 * v for v in self._length_tuple)
         self._platform_inertia_diag = tuple(float(v) for v in qp.inertia_kg_m2)
         self._mount_xyz = tuple(float(v) for v in self.mount_offset_body_m)
         self._mount_xz = (self._mount_xyz[0], self._mount_xyz[2])
@@ -458,19 +461,18 @@ class CoupledPlant:
         r21 = s * (qy * qz + qw * qx)
         r22 = 1.0 - s * (qx * qx + qy * qy)
         # Arm geometry in the body x-z plane: u_b = (sin, -cos), du_b/dtheta = (cos, sin).
-        th = (q1, q1 + q2, q1 + q2 + q3)
-        thd = (qd1, qd1 + qd2, qd1 + qd2 + qd3)
-        sn = (math.sin(th[0]), math.sin(th[1]), math.sin(th[2]))
-        cs = (math.cos(th[0]), math.cos(th[1]), math.cos(th[2]))
+        th1 = q1 + q2
+        th2 = th1 + q3
+        d0 = qd1
+        d1 = qd1 + qd2
+        d2 = d1 + qd3
+        s0, s1, s2 = _sin(q1), _sin(th1), _sin(th2)
+        c0, c1, c2 = _cos(q1), _cos(th1), _cos(th2)
         m0, m1, m2, m3 = self._mass_list
         gam = self._gamma
-        rho = self._rho
         mount_x, mount_z = self._mount_xz
         l0, l1, l2 = self._length_tuple
-        h0, h1, h2 = 0.5 * l0, 0.5 * l1, 0.5 * l2
-        s0, s1, s2 = sn
-        c0, c1, c2 = cs
-        d0, d1, d2 = thd
+        h0, h1, h2 = self._half_lengths
         # Per link: velocity of the link direction, and its centripetal acceleration.
         v0x, v0z, v1x, v1z, v2x, v2z = c0 * d0, s0 * d0, c1 * d1, s1 * d1, c2 * d2, s2 * d2
         k0x, k0z = -s0 * d0 * d0, c0 * d0 * d0
@@ -484,85 +486,162 @@ class CoupledPlant:
         jv2x, jv2z = jv1x + l1 * v1x, jv1z + l1 * v1z
         jk1x, jk1z = l0 * k0x, l0 * k0z
         jk2x, jk2z = jk1x + l1 * k1x, jk1z + l1 * k1z
-        points = (
-            (m0, mount_x + h0 * s0, mount_z - h0 * c0, h0 * v0x, h0 * v0z, h0 * k0x, h0 * k0z),
-            (m1, j1x + h1 * s1, j1z - h1 * c1, jv1x + h1 * v1x, jv1z + h1 * v1z,
-             jk1x + h1 * k1x, jk1z + h1 * k1z),
-            (m2, j2x + h2 * s2, j2z - h2 * c2, jv2x + h2 * v2x, jv2z + h2 * v2z,
-             jk2x + h2 * k2x, jk2z + h2 * k2z),
-            (m3, tool_x, tool_z, jv2x + l2 * v2x, jv2z + l2 * v2z,
-             jk2x + l2 * k2x, jk2z + l2 * k2z),
-        )
+        # Points: the links' centres of mass (0-2) and the tool (3), body x-z: position s,
+        # velocity s_dot, centripetal acceleration; beta = w x (w x s) + 2 w x s_dot + J_dot q_dot.
+        # Written out per point (a loop over tuples costs a third of this); a massless point
+        # (no tool) contributes nothing.
+        tool_sdx, tool_sdz = jv2x + l2 * v2x, jv2z + l2 * v2z
         w2 = wx * wx + wy * wy + wz * wz
         cx = cz = 0.0
         isxx = iszz = isxz = 0.0
         bvx = bvy = bvz = 0.0
         bwx = bwy = bwz = 0.0
-        beta_x = [0.0, 0.0, 0.0, 0.0]
-        beta_z = [0.0, 0.0, 0.0, 0.0]
-        msx = [0.0, 0.0, 0.0, 0.0]
-        msz = [0.0, 0.0, 0.0, 0.0]
-        for k, (mk, sx, sz, sdx, sdz, kx, kz) in enumerate(points):
-            if mk == 0.0:
-                continue
+        bx0 = bz0 = msx0 = msz0 = bx1 = bz1 = msx1 = msz1 = 0.0
+        bx2 = bz2 = msx2 = msz2 = bx3 = bz3 = msx3 = msz3 = 0.0
+        if m0 != 0.0:
+            sx, sz, sdx, sdz = mount_x + h0 * s0, mount_z - h0 * c0, h0 * v0x, h0 * v0z
             ws = wx * sx + wz * sz
-            bx = mk * (wx * ws - sx * w2 + 2.0 * wy * sdz + kx)
-            by = mk * (wy * ws + 2.0 * (wz * sdx - wx * sdz))
-            bz = mk * (wz * ws - sz * w2 - 2.0 * wy * sdx + kz)
+            bx = m0 * (wx * ws - sx * w2 + 2.0 * wy * sdz + h0 * k0x)
+            by = m0 * (wy * ws + 2.0 * (wz * sdx - wx * sdz))
+            bz = m0 * (wz * ws - sz * w2 - 2.0 * wy * sdx + h0 * k0z)
             bvx += bx
             bvy += by
             bvz += bz
             bwx -= sz * by
             bwy += sz * bx - sx * bz
             bwz += sx * by
-            mx_k, mz_k = mk * sx, mk * sz
+            mx_k, mz_k = m0 * sx, m0 * sz
             cx += mx_k
             cz += mz_k
             isxx += mz_k * sz
             iszz += mx_k * sx
             isxz -= mx_k * sz
-            beta_x[k], beta_z[k], msx[k], msz[k] = bx, bz, mx_k, mz_k
+            bx0, bz0, msx0, msz0 = bx, bz, mx_k, mz_k
+        if m1 != 0.0:
+            sx, sz, sdx, sdz = j1x + h1 * s1, j1z - h1 * c1, jv1x + h1 * v1x, jv1z + h1 * v1z
+            ws = wx * sx + wz * sz
+            bx = m1 * (wx * ws - sx * w2 + 2.0 * wy * sdz + (jk1x + h1 * k1x))
+            by = m1 * (wy * ws + 2.0 * (wz * sdx - wx * sdz))
+            bz = m1 * (wz * ws - sz * w2 - 2.0 * wy * sdx + (jk1z + h1 * k1z))
+            bvx += bx
+            bvy += by
+            bvz += bz
+            bwx -= sz * by
+            bwy += sz * bx - sx * bz
+            bwz += sx * by
+            mx_k, mz_k = m1 * sx, m1 * sz
+            cx += mx_k
+            cz += mz_k
+            isxx += mz_k * sz
+            iszz += mx_k * sx
+            isxz -= mx_k * sz
+            bx1, bz1, msx1, msz1 = bx, bz, mx_k, mz_k
+        if m2 != 0.0:
+            sx, sz, sdx, sdz = j2x + h2 * s2, j2z - h2 * c2, jv2x + h2 * v2x, jv2z + h2 * v2z
+            ws = wx * sx + wz * sz
+            bx = m2 * (wx * ws - sx * w2 + 2.0 * wy * sdz + (jk2x + h2 * k2x))
+            by = m2 * (wy * ws + 2.0 * (wz * sdx - wx * sdz))
+            bz = m2 * (wz * ws - sz * w2 - 2.0 * wy * sdx + (jk2z + h2 * k2z))
+            bvx += bx
+            bvy += by
+            bvz += bz
+            bwx -= sz * by
+            bwy += sz * bx - sx * bz
+            bwz += sx * by
+            mx_k, mz_k = m2 * sx, m2 * sz
+            cx += mx_k
+            cz += mz_k
+            isxx += mz_k * sz
+            iszz += mx_k * sx
+            isxz -= mx_k * sz
+            bx2, bz2, msx2, msz2 = bx, bz, mx_k, mz_k
+        if m3 != 0.0:
+            sx, sz, sdx, sdz = tool_x, tool_z, tool_sdx, tool_sdz
+            ws = wx * sx + wz * sz
+            bx = m3 * (wx * ws - sx * w2 + 2.0 * wy * sdz + (jk2x + l2 * k2x))
+            by = m3 * (wy * ws + 2.0 * (wz * sdx - wx * sdz))
+            bz = m3 * (wz * ws - sz * w2 - 2.0 * wy * sdx + (jk2z + l2 * k2z))
+            bvx += bx
+            bvy += by
+            bvz += bz
+            bwx -= sz * by
+            bwy += sz * bx - sx * bz
+            bwz += sx * by
+            mx_k, mz_k = m3 * sx, m3 * sz
+            cx += mx_k
+            cz += mz_k
+            isxx += mz_k * sz
+            iszz += mx_k * sx
+            isxz -= mx_k * sz
+            bx3, bz3, msx3, msz3 = bx, bz, mx_k, mz_k
         # Map to the absolute joint angles: point k moves with theta_b by lever_kb, which is
         # l_b / 2 for its own link, l_b for the links before it (suffix sums over k > b).
-        tail_bx2, tail_bz2 = beta_x[3], beta_z[3]
-        tail_bx1, tail_bz1 = tail_bx2 + beta_x[2], tail_bz2 + beta_z[2]
-        tail_bx0, tail_bz0 = tail_bx1 + beta_x[1], tail_bz1 + beta_z[1]
-        bth = [
-            c0 * (h0 * beta_x[0] + l0 * tail_bx0) + s0 * (h0 * beta_z[0] + l0 * tail_bz0),
-            c1 * (h1 * beta_x[1] + l1 * tail_bx1) + s1 * (h1 * beta_z[1] + l1 * tail_bz1),
-            c2 * (h2 * beta_x[2] + l2 * tail_bx2) + s2 * (h2 * beta_z[2] + l2 * tail_bz2),
-        ]
-        tail_mx2, tail_mz2 = msx[3], msz[3]
-        tail_mx1, tail_mz1 = tail_mx2 + msx[2], tail_mz2 + msz[2]
-        tail_mx0, tail_mz0 = tail_mx1 + msx[1], tail_mz1 + msz[1]
-        lam_x = (h0 * msx[0] + l0 * tail_mx0, h1 * msx[1] + l1 * tail_mx1,
-                 h2 * msx[2] + l2 * tail_mx2)
-        lam_z = (h0 * msz[0] + l0 * tail_mz0, h1 * msz[1] + l1 * tail_mz1,
-                 h2 * msz[2] + l2 * tail_mz2)
+        tail_bx2, tail_bz2 = bx3, bz3
+        tail_bx1, tail_bz1 = tail_bx2 + bx2, tail_bz2 + bz2
+        tail_bx0, tail_bz0 = tail_bx1 + bx1, tail_bz1 + bz1
+        bth0 = c0 * (h0 * bx0 + l0 * tail_bx0) + s0 * (h0 * bz0 + l0 * tail_bz0)
+        bth1 = c1 * (h1 * bx1 + l1 * tail_bx1) + s1 * (h1 * bz1 + l1 * tail_bz1)
+        bth2 = c2 * (h2 * bx2 + l2 * tail_bx2) + s2 * (h2 * bz2 + l2 * tail_bz2)
+        tail_mx2, tail_mz2 = msx3, msz3
+        tail_mx1, tail_mz1 = tail_mx2 + msx2, tail_mz2 + msz2
+        tail_mx0, tail_mz0 = tail_mx1 + msx1, tail_mz1 + msz1
+        lam_x0 = h0 * msx0 + l0 * tail_mx0
+        lam_x1 = h1 * msx1 + l1 * tail_mx1
+        lam_x2 = h2 * msx2 + l2 * tail_mx2
+        lam_z0 = h0 * msz0 + l0 * tail_mz0
+        lam_z1 = h1 * msz1 + l1 * tail_mz1
+        lam_z2 = h2 * msz2 + l2 * tail_mz2
         isyy = isxx + iszz
-        # Rod rotational inertia and gyroscopic terms gamma_b.
-        y_theta = [0.0, 0.0, 0.0]
-        for b in range(3):
-            rb = rho[b]
-            ux, uz = sn[b], -cs[b]
-            isxx += rb * uz * uz
-            iszz += rb * ux * ux
-            isyy += rb
-            isxz -= rb * ux * uz
-            y_theta[b] = cs[b] * lam_z[b] - sn[b] * lam_x[b] - rb
-            if rb == 0.0:
-                continue
-            om_rel = -thd[b]
+        # Rod rotational inertia and gyroscopic terms gamma_b (rod b along u = (sin, -cos)).
+        rho0, rho1, rho2 = self._rho
+        rb, ux, uz = rho0, s0, -c0
+        isxx += rb * uz * uz
+        iszz += rb * ux * ux
+        isyy += rb
+        isxz -= rb * ux * uz
+        y_theta0 = c0 * lam_z0 - s0 * lam_x0 - rb
+        if rb != 0.0:
+            om_rel = -d0
             om_y = wy + om_rel
             n_perp = uz * wx - ux * wz
             m_par = ux * wx + uz * wz
-            gx_b = -rb * om_rel * m_par * uz - rb * om_y * (ux * n_perp + wz)
+            bwx += -rb * om_rel * m_par * uz - rb * om_y * (ux * n_perp + wz)
             gy_b = rb * n_perp * m_par
-            gz_b = rb * om_rel * m_par * ux + rb * om_y * (wx - uz * n_perp)
-            bwx += gx_b
             bwy += gy_b
-            bwz += gz_b
-            bth[b] -= gy_b
+            bwz += rb * om_rel * m_par * ux + rb * om_y * (wx - uz * n_perp)
+            bth0 -= gy_b
+        rb, ux, uz = rho1, s1, -c1
+        isxx += rb * uz * uz
+        iszz += rb * ux * ux
+        isyy += rb
+        isxz -= rb * ux * uz
+        y_theta1 = c1 * lam_z1 - s1 * lam_x1 - rb
+        if rb != 0.0:
+            om_rel = -d1
+            om_y = wy + om_rel
+            n_perp = uz * wx - ux * wz
+            m_par = ux * wx + uz * wz
+            bwx += -rb * om_rel * m_par * uz - rb * om_y * (ux * n_perp + wz)
+            gy_b = rb * n_perp * m_par
+            bwy += gy_b
+            bwz += rb * om_rel * m_par * ux + rb * om_y * (wx - uz * n_perp)
+            bth1 -= gy_b
+        rb, ux, uz = rho2, s2, -c2
+        isxx += rb * uz * uz
+        iszz += rb * ux * ux
+        isyy += rb
+        isxz -= rb * ux * uz
+        y_theta2 = c2 * lam_z2 - s2 * lam_x2 - rb
+        if rb != 0.0:
+            om_rel = -d2
+            om_y = wy + om_rel
+            n_perp = uz * wx - ux * wz
+            m_par = ux * wx + uz * wz
+            bwx += -rb * om_rel * m_par * uz - rb * om_y * (ux * n_perp + wz)
+            gy_b = rb * n_perp * m_par
+            bwy += gy_b
+            bwz += rb * om_rel * m_par * ux + rb * om_y * (wx - uz * n_perp)
+            bth2 -= gy_b
         ixx, iyy, izz = self._platform_inertia_diag
         bwx += (izz - iyy) * wy * wz
         bwy += (ixx - izz) * wz * wx
@@ -580,9 +659,9 @@ class CoupledPlant:
         if wall is not None:
             tool_wx = x[0] + r00 * tool_x + r02 * tool_z
             if tool_wx > wall.x_wall_m:
-                tvx_b = wy * tool_z + points[3][3]
+                tvx_b = wy * tool_z + tool_sdx
                 tvy_b = wz * tool_x - wx * tool_z
-                tvz_b = -wy * tool_x + points[3][4]
+                tvz_b = -wy * tool_x + tool_sdz
                 tool_w = (
                     tool_wx,
                     x[1] + r10 * tool_x + r12 * tool_z,
@@ -614,11 +693,11 @@ class CoupledPlant:
         tau_theta = (jt1 - jt2, jt2 - jt3, jt3)
         g0, g1, g2 = gam
         rth0 = (tau_theta[0] + g0 * (c0 * gbx + s0 * gbz) + l0 * (c0 * fcx + s0 * fcz)
-                - bth[0])
+                - bth0)
         rth1 = (tau_theta[1] + g1 * (c1 * gbx + s1 * gbz) + l1 * (c1 * fcx + s1 * fcz)
-                - bth[1])
+                - bth1)
         rth2 = (tau_theta[2] + g2 * (c2 * gbx + s2 * gbz) + l2 * (c2 * fcx + s2 * fcz)
-                - bth[2])
+                - bth2)
         c01 = math.cos(q2)
         c12 = math.cos(q3)
         c02 = math.cos(q2 + q3)
@@ -647,9 +726,9 @@ class CoupledPlant:
         # 4x4 block (w_y, theta): eliminate w_y, then a symmetric 3x3 solve. The joint block
         # is (mu_ab - gamma_a gamma_b / m) cos(theta_a - theta_b), with constant coefficients.
         inv_k00 = 1.0 / (myy - (cx * cx + cz * cz) * inv_m)
-        y0 = y_theta[0] - g0 * (cz * c0 - cx * s0) * inv_m
-        y1 = y_theta[1] - g1 * (cz * c1 - cx * s1) * inv_m
-        y2 = y_theta[2] - g2 * (cz * c2 - cx * s2) * inv_m
+        y0 = y_theta0 - g0 * (cz * c0 - cx * s0) * inv_m
+        y1 = y_theta1 - g1 * (cz * c1 - cx * s1) * inv_m
+        y2 = y_theta2 - g2 * (cz * c2 - cx * s2) * inv_m
         mr = self._mu_reduced
         y0k, y1k, y2k = y0 * inv_k00, y1 * inv_k00, y2 * inv_k00
         t1, t2, t3 = _solve_sym3(
@@ -778,14 +857,18 @@ class CoupledPlant:
         """
         qp = self.quad_params
         self._thrust = min(qp.max_thrust_n, max(0.0, float(thrust_n)))
-        lim = qp.max_torque_nm
-        self._torque_tuple = tuple(
-            min(lim[i], max(-lim[i], float(torque_nm[i]))) + float(ext_torque_body_nm[i])
-            for i in range(3)
+        lim0, lim1, lim2 = qp.max_torque_nm
+        tq, et = torque_nm, ext_torque_body_nm
+        self._torque_tuple = (
+            min(lim0, max(-lim0, float(tq[0]))) + float(et[0]),
+            min(lim1, max(-lim1, float(tq[1]))) + float(et[1]),
+            min(lim2, max(-lim2, float(tq[2]))) + float(et[2]),
         )
-        self._ext_force_tuple = tuple(float(v) for v in ext_force_world_n)
-        self._joint_torque_tuple = tuple(
-            float(joint_torque_nm[i]) + float(joint_disturbance_nm[i]) for i in range(3)
+        ef = ext_force_world_n
+        self._ext_force_tuple = (float(ef[0]), float(ef[1]), float(ef[2]))
+        jt, jd = joint_torque_nm, joint_disturbance_nm
+        self._joint_torque_tuple = (
+            float(jt[0]) + float(jd[0]), float(jt[1]) + float(jd[1]), float(jt[2]) + float(jd[2])
         )
         if self.on_ground and (
             self._thrust + self._ext_force_tuple[2] > self.total_mass_kg * self._g
