@@ -46,6 +46,7 @@ from companion.sim.contact import WallContact
 from companion.sim.integrators import rk4_step, rk4_step_floats
 from companion.sim.quadrotor import (
     QuadrotorParams,
+    euler_floats_from_quaternion,
     euler_from_quaternion,
     euler_rate_from_body_rate,
     quaternion_from_euler,
@@ -55,6 +56,7 @@ from companion.sim.quadrotor import (
 __all__ = ["CoupledPlant"]
 
 _sin, _cos = math.sin, math.cos
+Vec3 = tuple[float, float, float]
 
 _E_Y = np.array([0.0, 1.0, 0.0])
 _LOWER_ONES = np.tril(np.ones((3, 3)))  # theta = S q
@@ -259,7 +261,7 @@ class CoupledPlant:
     @property
     def attitude_rad(self) -> np.ndarray:
         """Platform (roll, pitch, yaw) [rad], Z-Y-X."""
-        return euler_from_quaternion(self._x[3:7])
+        return np.array(euler_floats_from_quaternion(*self._x[3:7].tolist()))
 
     @property
     def body_rate_rad_s(self) -> np.ndarray:
@@ -270,6 +272,18 @@ class CoupledPlant:
     def euler_rate_rad_s(self) -> np.ndarray:
         """Z-Y-X Euler-angle rates [rad/s] (exact conversion from the body rates)."""
         return euler_rate_from_body_rate(self.attitude_rad, self._x[10:13].tolist())
+
+    def pose_floats(self) -> tuple[Vec3, Vec3, Vec3, Vec3]:
+        """(position [m], attitude [rad], velocity [m/s], body rate [rad/s]) as float tuples:
+        the values of :attr:`position_m`, :attr:`attitude_rad`, :attr:`velocity_m_s` and
+        :attr:`body_rate_rad_s` without four arrays."""
+        (px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz) = self._x[0:13].tolist()
+        return (px, py, pz), euler_floats_from_quaternion(qw, qx, qy, qz), (vx, vy, vz), (wx, wy, wz)
+
+    def joint_floats(self) -> tuple[Vec3, Vec3]:
+        """(q [rad], qd [rad/s]) as float tuples (the values of :attr:`q`, :attr:`qd`)."""
+        q1, q2, q3, qd1, qd2, qd3 = self._x[13:19].tolist()
+        return (q1, q2, q3), (qd1, qd2, qd3)
 
     @property
     def q(self) -> np.ndarray:

@@ -35,6 +35,7 @@ __all__ = [
     "QuadrotorParams",
     "QuadrotorPlant",
     "body_rate_from_euler_rate",
+    "euler_floats_from_quaternion",
     "euler_from_quaternion",
     "euler_from_rotation",
     "euler_rate_from_body_rate",
@@ -110,7 +111,7 @@ def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float,
 
 def rotation_from_quaternion(quat: Sequence[float] | np.ndarray) -> np.ndarray:
     """Body-to-world rotation matrix of a quaternion (w, x, y, z); normalised on the fly."""
-    w, x, y, z = (float(v) for v in quat)
+    w, x, y, z = map(float, quat)
     s = 2.0 / (w * w + x * x + y * y + z * z)
     return np.array(
         [
@@ -123,7 +124,12 @@ def rotation_from_quaternion(quat: Sequence[float] | np.ndarray) -> np.ndarray:
 
 def euler_from_quaternion(quat: Sequence[float] | np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) [rad] of a quaternion (w, x, y, z), Z-Y-X convention."""
-    w, x, y, z = (float(v) for v in quat)
+    w, x, y, z = map(float, quat)
+    return np.array(euler_floats_from_quaternion(w, x, y, z))
+
+
+def euler_floats_from_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`euler_from_quaternion` on floats: (roll, pitch, yaw) [rad] as a tuple."""
     n2 = w * w + x * x + y * y + z * z
     s = 2.0 / n2
     r20 = s * (x * z - w * y)
@@ -131,9 +137,7 @@ def euler_from_quaternion(quat: Sequence[float] | np.ndarray) -> np.ndarray:
     r22 = 1.0 - s * (x * x + y * y)
     r10 = s * (x * y + w * z)
     r00 = 1.0 - s * (y * y + z * z)
-    return np.array(
-        [math.atan2(r21, r22), math.asin(min(1.0, max(-1.0, -r20))), math.atan2(r10, r00)]
-    )
+    return (math.atan2(r21, r22), math.asin(min(1.0, max(-1.0, -r20))), math.atan2(r10, r00))
 
 
 def euler_rate_from_body_rate(
@@ -144,7 +148,7 @@ def euler_rate_from_body_rate(
     Singular at pitch = +-pi/2 (gimbal lock).
     """
     roll, pitch = float(attitude_rad[0]), float(attitude_rad[1])
-    p, q, r = (float(v) for v in body_rate_rad_s)
+    p, q, r = map(float, body_rate_rad_s)
     sr, cr = math.sin(roll), math.cos(roll)
     cp, tp = math.cos(pitch), math.tan(pitch)
     return np.array(

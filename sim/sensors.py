@@ -78,6 +78,8 @@ class ForceSensorModel:
 
 
 PoseSample = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+Vec3 = tuple[float, float, float]
+PoseFloats = tuple[Vec3, Vec3, Vec3, Vec3]
 
 
 class PoseSensorModel:
@@ -128,33 +130,37 @@ class PoseSensorModel:
         self._rng = np.random.default_rng(seed)
         # draws below come after the constructor's; with drift and bias at zero nothing is
         # drawn, so the white-noise sequence is the same as the single-delay model's
-        self._rate_bias = np.zeros(3)
+        rate_bias = np.zeros(3)
         if rate_bias_rad_s != 0.0:
-            self._rate_bias = float(rate_bias_rad_s) * np.where(self._rng.random(3) < 0.5, -1.0, 1.0)
-        self._drift = np.zeros(3)
+            rate_bias = float(rate_bias_rad_s) * np.where(self._rng.random(3) < 0.5, -1.0, 1.0)
+        self._rate_bias: tuple[float, ...] | None = tuple(rate_bias.tolist()) if rate_bias.any() else None
+        # the models work on Python floats (elementwise the same IEEE operations as numpy on
+        # 3-vectors, at a fraction of the per-call cost); the draws are numpy's
+        self._drift: list[float] = [0.0, 0.0, 0.0]
         if self.attitude_drift_rad > 0.0:
-            self._drift = self.attitude_drift_rad * self._rng.standard_normal(3)
+            self._drift = (self.attitude_drift_rad * self._rng.standard_normal(3)).tolist()
         self._drift_t: float | None = None
         self._split = attitude_delay_s is not None
-        self._delay: DelayLine[PoseSample] = DelayLine(delay_s)
+        self._delay: DelayLine[PoseFloats] = DelayLine(delay_s)
         att_delay = delay_s if attitude_delay_s is None else attitude_delay_s
-        self._attitude_delay: DelayLine[np.ndarray] = DelayLine(att_delay)
+        self._attitude_delay: DelayLine[Vec3] = DelayLine(att_delay)
         rate_delay = att_delay if rate_delay_s is None else rate_delay_s
-        self._rate_delay: DelayLine[np.ndarray] = DelayLine(rate_delay)
+        self._rate_delay: DelayLine[Vec3] = DelayLine(rate_delay)
 
     @property
     def attitude_drift(self) -> np.ndarray:
         """Current attitude wander [rad] (the slow part of the attitude error)."""
-        return self._drift.copy()
+        return np.array(self._drift)
 
     def _step_drift(self, t_s: float) -> None:
         if self.attitude_drift_rad <= 0.0:
             return
         if self._drift_t is not None and t_s > self._drift_t:
             a = math.exp(-(t_s - self._drift_t) / self.attitude_drift_time_s)
-            self._drift = a * self._drift + self.attitude_drift_rad * math.sqrt(1.0 - a * a) * (
-                self._rng.standard_normal(3)
-            )
+            scale = self.attitude_drift_rad * math.sqrt(1.0 - a * a)
+            d0, d1, d2 = self._drift
+            n0, n1, n2 = self._rng.standard_normal(3).tolist()
+            self._drift = [a * d0 + scale * n0, a * d1 + scale * n1, a * d2 + scale * n2]
         self._drift_t = t_s
 
     def measure(
@@ -166,22 +172,45 @@ class PoseSensorModel:
         body_rate_rad_s: Sequence[float] | np.ndarray,
     ) -> PoseSample:
         """(position, attitude, velocity, body rate) as measured at time t_s [s]."""
-        values = (position_m, attitude_rad, velocity_m_s, body_rate_rad_s)
-        sample = []
-        for value, std in zip(values, self.noise_std, strict=True):
-            arr = np.array(value, dtype=float)
-            if std > 0.0:
-                arr = arr + std * self._rng.standard_normal(arr.shape)
-            sample.append(arr)
+        pos, att, vel, rate = self.measure_floats(t_s, position_m, attitude_rad, velocity_m_s,
+                                                  body_rate_rad_s)
+        return np.array(pos), np.array(att), np.array(vel), np.array(rate)
+
+    def measure_floats(
+        self,
+        t_s: float,
+        position_m: Sequence[float] | np.ndarray,
+        attitude_rad: Sequence[float] | np.ndarray,
+        velocity_m_s: Sequence[float] | np.ndarray,
+        body_rate_rad_s: Sequence[float] | np.ndarray,
+    ) -> PoseFloats:
+        """:meth:`measure` with 3-tuples of floats out (the same values)."""
+        rng = self._rng
+        std_p, std_a, std_v, std_r = self.noise_std
+        pos = _noisy(position_m, std_p, rng)
+        att = _noisy(attitude_rad, std_a, rng)
+        vel = _noisy(velocity_m_s, std_v, rng)
+        rate = _noisy(body_rate_rad_s, std_r, rng)
         self._step_drift(t_s)
         if self.attitude_drift_rad > 0.0:
-            sample[1] = sample[1] + self._drift
-        if self._rate_bias.any():
-            sample[3] = sample[3] + self._rate_bias
+            d = self._drift
+            att = (att[0] + d[0], att[1] + d[1], att[2] + d[2])
+        bias = self._rate_bias
+        if bias is not None:
+            rate = (rate[0] + bias[0], rate[1] + bias[1], rate[2] + bias[2])
         if not self._split:
-            return self._delay.push(t_s, (sample[0], sample[1], sample[2], sample[3]))
-        pos, _, vel, _ = self._delay.push(t_s, (sample[0], sample[1], sample[2], sample[3]))
-        return pos, self._attitude_delay.push(t_s, sample[1]), vel, self._rate_delay.push(t_s, sample[3])
+            return self._delay.push(t_s, (pos, att, vel, rate))
+        pos, _, vel, _ = self._delay.push(t_s, (pos, att, vel, rate))
+        return pos, self._attitude_delay.push(t_s, att), vel, self._rate_delay.push(t_s, rate)
+
+
+def _noisy(value: Sequence[float] | np.ndarray, std: float, rng: np.random.Generator) -> Vec3:
+    """A 3-vector as floats, plus white noise of std ``std`` when > 0 (three draws)."""
+    v0, v1, v2 = value
+    if std > 0.0:
+        n0, n1, n2 = rng.standard_normal(3).tolist()
+        return (float(v0) + std * n0, float(v1) + std * n1, float(v2) + std * n2)
+    return (float(v0), float(v1), float(v2))
 
 
 def build_sensor_models(settings: Any, seed: int) -> dict[str, Any]:
@@ -229,6 +258,9 @@ class JointEncoderModel:
         self, q: Sequence[float] | np.ndarray, qd: Sequence[float] | np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Measured (q [rad], qd [rad/s])."""
+        if len(q) == 3 and len(qd) == 3:
+            q3, qd3 = self.measure_floats(q, qd)
+            return np.array(q3), np.array(qd3)
         q_meas = np.array(q, dtype=float)
         qd_meas = np.array(qd, dtype=float)
         if self.noise_rad > 0.0:
@@ -240,3 +272,21 @@ class JointEncoderModel:
                 qd_meas.shape
             )
         return q_meas, qd_meas
+
+    def measure_floats(
+        self, q: Sequence[float] | np.ndarray, qd: Sequence[float] | np.ndarray
+    ) -> tuple[Vec3, Vec3]:
+        """:meth:`measure` for three joints on floats: the same draws and values."""
+        q_meas = _noisy(q, self.noise_rad, self._rng)
+        res = self.resolution_rad
+        if res > 0.0:
+            q_meas = (_rint(q_meas[0] / res) * res, _rint(q_meas[1] / res) * res,
+                      _rint(q_meas[2] / res) * res)
+        return q_meas, _noisy(qd, self.velocity_noise_rad_s, self._rng)
+
+
+def _rint(v: float) -> float:
+    """Round half to even keeping the sign of zero, as ``numpy.round`` (``rint``)."""
+    if math.isfinite(v):
+        return math.copysign(round(v), v)
+    return v

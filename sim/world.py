@@ -489,20 +489,22 @@ class SimWorld:
                     listener(m)
 
     def _measure_pose(self) -> PoseMeasurement:
-        p = self.plant
-        pos, att, vel, rate = self.pose_model.measure(
-            self.t_s, p.position_m, p.attitude_rad, p.velocity_m_s, p.body_rate_rad_s
-        )
+        t_s = float(self.plant.t_s)
+        pos, att, vel, rate = self.pose_model.measure_floats(t_s, *self.plant.pose_floats())
         self._pose_seq += 1
-        return PoseMeasurement(self.t_s, self._pose_seq, _vec3(pos), _vec3(vel), _vec3(att),
-                               _vec3(rate))
+        return PoseMeasurement(t_s, self._pose_seq, pos, vel, att, rate)
 
     def _measure_joints(self) -> JointMeasurement:
-        q, qd = self.encoder_model.measure(self.plant.q, self.plant.qd)
+        if self.joint_count == 3:
+            q, qd = self.encoder_model.measure_floats(*self.plant.joint_floats())
+        else:
+            q, qd = self.encoder_model.measure(self.plant.q, self.plant.qd)
+        t_s = float(self.plant.t_s)
+        dropped = self.dropped_joints
         for i in range(self.joint_count):
-            if i not in self.dropped_joints:
+            if i not in dropped:
                 self._joint_values[i] = (float(q[i]), float(qd[i]))
-                self._joint_stamp[i] = self.t_s
+                self._joint_stamp[i] = t_s
         self._joint_seq += 1
         return JointMeasurement(
             seq=self._joint_seq,

@@ -29,7 +29,7 @@ from companion.sim.arm import ArmPlant
 from companion.sim.contact import WallContact
 from companion.sim.coupled import CoupledPlant
 from companion.sim.disturbance import BandLimitedDisturbance
-from companion.sim.quadrotor import QuadrotorPlant
+from companion.sim.quadrotor import QuadrotorPlant, euler_rate_from_body_rate
 from companion.sim.sensors import (
     ForceSensorModel,
     JointEncoderModel,
@@ -409,11 +409,10 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
             if arm_tick:
                 # one pose sample per arm period: the level-frame compensation needs the attitude
                 # at the arm's rate (1 mrad of pitch is ~0.4 mm at the tool)
-                qm, qdm = encoders.measure(plant.q, plant.qd)
-                q = (float(qm[0]), float(qm[1]), float(qm[2]))
-                qd = (float(qdm[0]), float(qdm[1]), float(qdm[2]))
-                meas = _pose(pose_sensor.measure(t, plant.position_m, plant.attitude_rad, plant.velocity_m_s,
-                                                 plant.euler_rate_rad_s))
+                q, qd = encoders.measure_floats(*plant.joint_floats())
+                p_true, att_true, v_true, rate_true = plant.pose_floats()
+                meas = _pose(pose_sensor.measure_floats(t, p_true, att_true, v_true,
+                                                        euler_rate_from_body_rate(att_true, rate_true)))
                 pushing = fm if t >= sc.contact.ramp_start_s else 0.0
                 pose = vc.estimate(dt_arm, meas, q, qd, thrust, torque, pushing)
             if plat_tick:
