@@ -161,16 +161,25 @@ class PosePredictor:
         samples.append((dt, alpha, a_lin))
         while len(samples) > n_keep:
             samples.popleft()
-        att = list(attitude_rad)
-        rate = list(euler_rate_rad_s)
+        a0, a1, a2 = attitude_rad
+        r0, r1, r2 = euler_rate_rad_s
         if n_att:
-            recent = list(samples)
-            for h, al, _ in recent[len(recent) - n_att:]:
-                for i in range(3):
-                    att[i] += rate[i] * h + 0.5 * al[i] * h * h
-                    rate[i] += al[i] * h
-        self._attitude = (att[0], att[1], att[2])
-        self._rate = (rate[0], rate[1], rate[2])
+            # the ticks of samples[len - n_att:] (a slice's rules: a negative start counts from
+            # the end), oldest first; deque indexing near its end is O(1)
+            n = len(samples)
+            start = n - n_att
+            if start < 0:
+                start = max(0, start + n)
+            for j in range(start, n):
+                h, (al0, al1, al2), _ = samples[j]
+                a0 += r0 * h + 0.5 * al0 * h * h
+                a1 += r1 * h + 0.5 * al1 * h * h
+                a2 += r2 * h + 0.5 * al2 * h * h
+                r0 += al0 * h
+                r1 += al1 * h
+                r2 += al2 * h
+        self._attitude = (a0, a1, a2)
+        self._rate = (r0, r1, r2)
         return self._attitude, self._rate
 
     def update_position(
@@ -225,12 +234,17 @@ class PosePredictor:
                     err = com_m[i] - self._p[i]
                     self._p[i] += l1 * err
                     self._v[i] += l2 * err + lv * (comd_m[i] - self._v[i])
-        pos = list(self._p)
-        vel = list(self._v)
-        for h, _, al in recent[len(recent) - n_pos:] if n_pos else ():
-            for i in range(3):
-                pos[i] += vel[i] * h + 0.5 * al[i] * h * h
-                vel[i] += al[i] * h
+        p0, p1, p2 = self._p
+        v0, v1, v2 = self._v
+        for h, _, (al0, al1, al2) in recent[len(recent) - n_pos:] if n_pos else ():
+            p0 += v0 * h + 0.5 * al0 * h * h
+            p1 += v1 * h + 0.5 * al1 * h * h
+            p2 += v2 * h + 0.5 * al2 * h * h
+            v0 += al0 * h
+            v1 += al1 * h
+            v2 += al2 * h
+        pos = (p0, p1, p2)
+        vel = (v0, v1, v2)
         off, offd = body_to_com_m, body_to_com_rate_m_s
         # velocity for the translation loops: the body's below the bandwidth, the CoM's above
         lp = self._offset_rate_lp
