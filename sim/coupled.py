@@ -202,7 +202,8 @@ class CoupledPlant:
         self.on_ground = False
         self.contact_force_n = 0.0
         self.tool_force_world_n = np.zeros(3)
-        self._x = np.zeros(19)
+        self._xa = np.zeros(19)  # the state; _xl: the same as floats (see _x)
+        self._xl: list[float] = self._xa.tolist()
         self.set_state(position_m=position_m, attitude_rad=(0.0, 0.0, yaw_rad), q=q0)
 
     # ---- state -----------------------------------------------------------------------
@@ -218,7 +219,7 @@ class CoupledPlant:
         t_s: float | None = None,
     ) -> None:
         """Overwrite parts of the state (m, m/s world, rad Z-Y-X, rad/s body, rad, rad/s, s)."""
-        x = self._x
+        x = self._xa
         if position_m is not None:
             x[0:3] = position_m
         if attitude_rad is not None:
@@ -236,64 +237,76 @@ class CoupledPlant:
         self.on_ground = self.ground and x[2] <= 0.0 and x[9] <= 0.0
         if self.on_ground:
             self._settle_on_ground()
+        self._xl = x.tolist()
         self._update_contact()
+
+    @property
+    def _x(self) -> np.ndarray:
+        """The state (position, quaternion, velocity, body rate, q, qd); in place changes
+        must be followed by ``_xl = _x.tolist()``, assignments keep both."""
+        return self._xa
+
+    @_x.setter
+    def _x(self, x: np.ndarray) -> None:
+        self._xa = np.asarray(x, dtype=float)
+        self._xl = self._xa.tolist()
 
     @property
     def position_m(self) -> np.ndarray:
         """Platform centre-of-mass position in the world frame [m]."""
-        return self._x[0:3].copy()
+        return self._xa[0:3].copy()
 
     @property
     def velocity_m_s(self) -> np.ndarray:
         """Platform velocity in the world frame [m/s]."""
-        return self._x[7:10].copy()
+        return self._xa[7:10].copy()
 
     @property
     def quaternion(self) -> np.ndarray:
         """Platform attitude quaternion (w, x, y, z), body -> world."""
-        return self._x[3:7].copy()
+        return self._xa[3:7].copy()
 
     @property
     def rotation(self) -> np.ndarray:
         """Body-to-world rotation matrix (3x3)."""
-        return rotation_from_quaternion(self._x[3:7])
+        return rotation_from_quaternion(self._xa[3:7])
 
     @property
     def attitude_rad(self) -> np.ndarray:
         """Platform (roll, pitch, yaw) [rad], Z-Y-X."""
-        return np.array(euler_floats_from_quaternion(*self._x[3:7].tolist()))
+        return np.array(euler_floats_from_quaternion(*self._xa[3:7].tolist()))
 
     @property
     def body_rate_rad_s(self) -> np.ndarray:
         """Platform body rates (p, q, r) [rad/s]."""
-        return self._x[10:13].copy()
+        return self._xa[10:13].copy()
 
     @property
     def euler_rate_rad_s(self) -> np.ndarray:
         """Z-Y-X Euler-angle rates [rad/s] (exact conversion from the body rates)."""
-        return euler_rate_from_body_rate(self.attitude_rad, self._x[10:13].tolist())
+        return euler_rate_from_body_rate(self.attitude_rad, self._xa[10:13].tolist())
 
     def pose_floats(self) -> tuple[Vec3, Vec3, Vec3, Vec3]:
         """(position [m], attitude [rad], velocity [m/s], body rate [rad/s]) as float tuples:
         the values of :attr:`position_m`, :attr:`attitude_rad`, :attr:`velocity_m_s` and
         :attr:`body_rate_rad_s` without four arrays."""
-        (px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz) = self._x[0:13].tolist()
+        (px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz) = self._xl[0:13]
         return (px, py, pz), euler_floats_from_quaternion(qw, qx, qy, qz), (vx, vy, vz), (wx, wy, wz)
 
     def joint_floats(self) -> tuple[Vec3, Vec3]:
         """(q [rad], qd [rad/s]) as float tuples (the values of :attr:`q`, :attr:`qd`)."""
-        q1, q2, q3, qd1, qd2, qd3 = self._x[13:19].tolist()
+        q1, q2, q3, qd1, qd2, qd3 = self._xl[13:19]
         return (q1, q2, q3), (qd1, qd2, qd3)
 
     @property
     def q(self) -> np.ndarray:
         """Arm joint angles [rad] (relative, conventions.md)."""
-        return self._x[13:16].copy()
+        return self._xa[13:16].copy()
 
     @property
     def qd(self) -> np.ndarray:
         """Arm joint rates [rad/s]."""
-        return self._x[16:19].copy()
+        return self._xa[16:19].copy()
 
     # ---- kinematics --------------------------------------------------------------------
 
@@ -787,17 +800,16 @@ class CoupledPlant:
         ]
 
     def _settle_on_ground(self) -> None:
-        x = self._x
+        x = self._xa
         yaw = float(euler_from_quaternion(x[3:7])[2])
         x[2] = 0.0
         x[3:7] = quaternion_from_euler(0.0, 0.0, yaw)
         x[7:13] = 0.0
+        self._xl = x.tolist()
 
     def _tool_world_floats(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Tool position [m] and velocity [m/s] in the world frame (float closed form)."""
-        (px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz, q1, q2, q3, qd1, qd2, qd3) = (
-            self._x.tolist()
-        )
+        (px, py, pz, qw, qx, qy, qz, vx, vy, vz, wx, wy, wz, q1, q2, q3, qd1, qd2, qd3) = self._xl
         s = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
         r00 = 1.0 - s * (qy * qy + qz * qz)
         r01 = s * (qx * qy - qw * qz)
@@ -889,13 +901,20 @@ class CoupledPlant:
         ):
             self.on_ground = False
         if self.use_closed_form:
-            x = np.array(rk4_step_floats(self._deriv_fast, self.t_s, self._x.tolist(), dt_s))
+            xl = rk4_step_floats(self._deriv_fast, self.t_s, self._xl, dt_s)
         else:
-            x = rk4_step(self._deriv_reference, self.t_s, self._x, dt_s)
-        x[3:7] /= math.sqrt(float(x[3:7] @ x[3:7]))
-        self._x = x
+            xl = rk4_step(self._deriv_reference, self.t_s, self._xa, dt_s).tolist()
+        # the norm as numpy's dot gives it (its rounding is not a plain float sum's)
+        quat = np.array(xl[3:7])
+        norm = math.sqrt(float(quat @ quat))
+        xl[3] /= norm
+        xl[4] /= norm
+        xl[5] /= norm
+        xl[6] /= norm
+        self._xa = np.array(xl)
+        self._xl = xl
         self.t_s += dt_s
-        if self.ground and not self.on_ground and x[2] <= 0.0:
+        if self.ground and not self.on_ground and xl[2] <= 0.0:
             self.on_ground = True
             self._settle_on_ground()
         self._update_contact()
@@ -912,15 +931,15 @@ class CoupledPlant:
 
     def arm_base_position_world(self) -> np.ndarray:
         """Arm base joint position in the world frame [m]."""
-        return self._x[0:3] + self.rotation @ self.mount_offset_body_m
+        return self._xa[0:3] + self.rotation @ self.mount_offset_body_m
 
     def generalized_velocity(self) -> np.ndarray:
         """nu = (v world [m/s], w body [rad/s], q_dot [rad/s]) (9)."""
-        return np.concatenate([self._x[7:13], self._x[16:19]])
+        return np.concatenate([self._xa[7:13], self._xa[16:19]])
 
     def mass_matrix(self) -> np.ndarray:
         """Floating-base mass matrix M (9x9) at the current state [SI]."""
-        x = self._x
+        x = self._xa
         kin = self._kinematics(x[13:16], x[16:19])
         big, _ = self._mass_matrix_and_bias(self.rotation, x[10:13], x[16:19], kin)
         return big
@@ -932,7 +951,7 @@ class CoupledPlant:
 
     def potential_energy(self) -> float:
         """Gravitational potential of all bodies relative to z = 0 plus wall elastic [J]."""
-        x = self._x
+        x = self._xa
         kin = self._kinematics(x[13:16], x[16:19])
         z_points = x[2] + (self.rotation @ kin.com.T)[2]
         grav = self._g * (self._platform_mass * x[2] + float(self._point_masses @ z_points))
@@ -953,7 +972,7 @@ class CoupledPlant:
 
     def angular_momentum(self) -> np.ndarray:
         """Total angular momentum about the world origin, world frame [kg m^2/s]."""
-        x = self._x
+        x = self._xa
         rot = self.rotation
         pos, vel, omega, qd = x[0:3], x[7:10], x[10:13], x[16:19]
         kin = self._kinematics(x[13:16], qd)

@@ -235,6 +235,14 @@ def rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``numpy.cross`` of two 3-vectors (the same products and differences, without its
+    general-shape machinery, ~20x the cost of the arithmetic)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _vee(m: np.ndarray) -> np.ndarray:
     return np.array([m[2, 1], m[0, 2], m[1, 0]])
 
@@ -644,9 +652,9 @@ class FlightController:
             f[:2] *= max_h / horiz
         z_d = f / float(np.linalg.norm(f))
         x_c = np.array([math.cos(yaw_d), math.sin(yaw_d), 0.0])
-        y_d = np.cross(z_d, x_c)
+        y_d = _cross3(z_d, x_c)
         y_d /= float(np.linalg.norm(y_d))
-        x_d = np.cross(y_d, z_d)
+        x_d = _cross3(y_d, z_d)
         r_d = np.column_stack((x_d, y_d, z_d))
         a = self.plant.attitude_rad
         r = rotation_from_euler(float(a[0]), float(a[1]), float(a[2]))
@@ -667,7 +675,7 @@ class FlightController:
         w = np.asarray(self.plant.body_rate_rad_s, dtype=float)
         e_r = 0.5 * _vee(r_d.T @ r - r.T @ r_d)
         e_w = w - r.T @ r_d @ w_d
-        tau = -self._kr * e_r - self._kw * e_w + np.cross(w, self._j * w)
+        tau = -self._kr * e_r - self._kw * e_w + _cross3(w, self._j * w)
         lim = self.params.max_torque_nm
         return (
             float(np.clip(tau[0], -lim[0], lim[0])),
