@@ -125,6 +125,7 @@ class PoseSensorModel:
             float(velocity_noise_m_s),
             float(rate_noise_rad_s),
         )
+        self._draws, self._noise_at = _draw_offsets(self.noise_std)
         self.attitude_drift_rad = float(attitude_drift_rad)
         self.attitude_drift_time_s = float(attitude_drift_time_s)
         self._rng = np.random.default_rng(seed)
@@ -185,12 +186,14 @@ class PoseSensorModel:
         body_rate_rad_s: Sequence[float] | np.ndarray,
     ) -> PoseFloats:
         """:meth:`measure` with 3-tuples of floats out (the same values)."""
-        rng = self._rng
         std_p, std_a, std_v, std_r = self.noise_std
-        pos = _noisy(position_m, std_p, rng)
-        att = _noisy(attitude_rad, std_a, rng)
-        vel = _noisy(velocity_m_s, std_v, rng)
-        rate = _noisy(body_rate_rad_s, std_r, rng)
+        o_p, o_a, o_v, o_r = self._noise_at
+        # one draw for every noisy channel: the same numbers as one draw of 3 per channel
+        noise = self._rng.standard_normal(self._draws).tolist() if self._draws else []
+        pos = _noisy(position_m, std_p, noise, o_p)
+        att = _noisy(attitude_rad, std_a, noise, o_a)
+        vel = _noisy(velocity_m_s, std_v, noise, o_v)
+        rate = _noisy(body_rate_rad_s, std_r, noise, o_r)
         self._step_drift(t_s)
         if self.attitude_drift_rad > 0.0:
             d = self._drift
@@ -204,13 +207,23 @@ class PoseSensorModel:
         return pos, self._attitude_delay.push(t_s, att), vel, self._rate_delay.push(t_s, rate)
 
 
-def _noisy(value: Sequence[float] | np.ndarray, std: float, rng: np.random.Generator) -> Vec3:
-    """A 3-vector as floats, plus white noise of std ``std`` when > 0 (three draws)."""
+def _noisy(value: Sequence[float] | np.ndarray, std: float, noise: list[float], at: int) -> Vec3:
+    """A 3-vector as floats, plus ``std`` times ``noise[at:at + 3]`` when std > 0."""
     v0, v1, v2 = value
     if std > 0.0:
-        n0, n1, n2 = rng.standard_normal(3).tolist()
-        return (float(v0) + std * n0, float(v1) + std * n1, float(v2) + std * n2)
+        return (float(v0) + std * noise[at], float(v1) + std * noise[at + 1], float(v2) + std * noise[at + 2])
     return (float(v0), float(v1), float(v2))
+
+
+def _draw_offsets(stds: Sequence[float]) -> tuple[int, tuple[int, ...]]:
+    """Draws per sample (3 per channel with noise) and each channel's first index."""
+    offsets = []
+    n = 0
+    for std in stds:
+        offsets.append(n)
+        if std > 0.0:
+            n += 3
+    return n, tuple(offsets)
 
 
 def build_sensor_models(settings: Any, seed: int) -> dict[str, Any]:
@@ -277,12 +290,15 @@ class JointEncoderModel:
         self, q: Sequence[float] | np.ndarray, qd: Sequence[float] | np.ndarray
     ) -> tuple[Vec3, Vec3]:
         """:meth:`measure` for three joints on floats: the same draws and values."""
-        q_meas = _noisy(q, self.noise_rad, self._rng)
+        std_q, std_qd = self.noise_rad, self.velocity_noise_rad_s
+        draws, (o_q, o_qd) = _draw_offsets((std_q, std_qd))
+        noise = self._rng.standard_normal(draws).tolist() if draws else []
+        q_meas = _noisy(q, std_q, noise, o_q)
         res = self.resolution_rad
         if res > 0.0:
             q_meas = (_rint(q_meas[0] / res) * res, _rint(q_meas[1] / res) * res,
                       _rint(q_meas[2] / res) * res)
-        return q_meas, _noisy(qd, self.velocity_noise_rad_s, self._rng)
+        return q_meas, _noisy(qd, std_qd, noise, o_qd)
 
 
 def _rint(v: float) -> float:

@@ -402,6 +402,11 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     pressing = (sc.contact.ramp_start_s, sc.contact.hold_end_s if release_end is None else release_end)
     target = sc.approach.target
     report_every = max(1, steps // 100)
+    # the disturbances at every physics step, in one numpy call each (as the arm scenario)
+    times = np.arange(steps) * dt_phys
+    force_table = dist_force.values(times).tolist()
+    torque_table = dist_torque.values(times).tolist()
+    joint_table = dist_joint.values(times).tolist()
     with _stops_on_divergence():
         for k in range(steps):
             t = k * dt_phys
@@ -460,9 +465,7 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
                             *arm_cmd.network_torque_nm, float(t >= sc.approach.end_s))
             elif plat_tick:
                 applied = vc.rotor_torque(torque, pose)
-            f_dist = dist_force.value(t)
-            plant.step(dt_phys, thrust, applied, tau, (f_dist[0], f_dist[1], f_dist[2]),
-                       tuple(dist_torque.value(t)), tuple(dist_joint.value(t)))
+            plant.step(dt_phys, thrust, applied, tau, force_table[k], torque_table[k], joint_table[k])
             if progress is not None and k % report_every == 0:
                 progress(k / steps)
     columns = {f"arm.{k}": v for k, v in rec_arm.arrays().items()}
