@@ -495,22 +495,30 @@ class SimWorld:
         return PoseMeasurement(t_s, self._pose_seq, pos, vel, att, rate)
 
     def _measure_joints(self) -> JointMeasurement:
-        if self.joint_count == 3:
-            q, qd = self.encoder_model.measure_floats(*self.plant.joint_floats())
-        else:
-            q, qd = self.encoder_model.measure(self.plant.q, self.plant.qd)
         t_s = float(self.plant.t_s)
         dropped = self.dropped_joints
-        for i in range(self.joint_count):
-            if i not in dropped:
-                self._joint_values[i] = (float(q[i]), float(qd[i]))
-                self._joint_stamp[i] = t_s
         self._joint_seq += 1
+        if self.joint_count == 3 and not dropped:  # every joint answers: this sample as it is
+            q, qd = self.encoder_model.measure_floats(*self.plant.joint_floats())
+            self._joint_values = [(q[0], qd[0]), (q[1], qd[1]), (q[2], qd[2])]
+            stamps: tuple[float, ...] = (t_s, t_s, t_s)
+            self._joint_stamp = [t_s, t_s, t_s]
+            position: tuple[float, ...] = q
+            velocity: tuple[float, ...] = qd
+        else:
+            qa, qda = self.encoder_model.measure(self.plant.q, self.plant.qd)
+            for i in range(self.joint_count):
+                if i not in dropped:
+                    self._joint_values[i] = (float(qa[i]), float(qda[i]))
+                    self._joint_stamp[i] = t_s
+            stamps = tuple(self._joint_stamp)
+            position = tuple(v[0] for v in self._joint_values)
+            velocity = tuple(v[1] for v in self._joint_values)
         return JointMeasurement(
             seq=self._joint_seq,
-            stamp_s=tuple(self._joint_stamp),
-            position_rad=tuple(v[0] for v in self._joint_values),
-            velocity_rad_s=tuple(v[1] for v in self._joint_values),
+            stamp_s=stamps,
+            position_rad=position,
+            velocity_rad_s=velocity,
             torque_nm=self.applied_joint_torque_nm,
             temperature_c=tuple(self.servo_temperature_c),
             error_code=tuple(self.servo_error_code),
