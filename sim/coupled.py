@@ -515,8 +515,8 @@ class CoupledPlant:
         jk2x, jk2z = jk1x + l1 * k1x, jk1z + l1 * k1z
         # Points: the links' centres of mass (0-2) and the tool (3), body x-z: position s,
         # velocity s_dot, centripetal acceleration; beta = w x (w x s) + 2 w x s_dot + J_dot q_dot.
-        # Written out per point (a loop over tuples costs a third of this); a massless point
-        # (no tool) contributes nothing.
+        # Written out per point (a loop over per-point tuples cost ~1/3 of this function's
+        # time); a massless point (no tool) contributes nothing.
         tool_sdx, tool_sdz = jv2x + l2 * v2x, jv2z + l2 * v2z
         w2 = wx * wx + wy * wy + wz * wz
         cx = cz = 0.0
