@@ -518,26 +518,36 @@ class SimWorld:
                     listener(m)
 
     def _measure_pose(self) -> PoseMeasurement:
-        p = self.plant
-        pos, att, vel, rate = self.pose_model.measure(
-            self.t_s, p.position_m, p.attitude_rad, p.velocity_m_s, p.body_rate_rad_s
-        )
+        t_s = float(self.plant.t_s)
+        pos, att, vel, rate = self.pose_model.measure_floats(t_s, *self.plant.pose_floats())
         self._pose_seq += 1
-        return PoseMeasurement(self.t_s, self._pose_seq, _vec3(pos), _vec3(vel), _vec3(att),
-                               _vec3(rate))
+        return PoseMeasurement(t_s, self._pose_seq, pos, vel, att, rate)
 
     def _measure_joints(self) -> JointMeasurement:
-        q, qd = self.encoder_model.measure(self.plant.q, self.plant.qd)
-        for i in range(self.joint_count):
-            if i not in self.dropped_joints:
-                self._joint_values[i] = (float(q[i]), float(qd[i]))
-                self._joint_stamp[i] = self.t_s
+        t_s = float(self.plant.t_s)
+        dropped = self.dropped_joints
         self._joint_seq += 1
+        if self.joint_count == 3 and not dropped:  # every joint answers: this sample as it is
+            q, qd = self.encoder_model.measure_floats(*self.plant.joint_floats())
+            self._joint_values = [(q[0], qd[0]), (q[1], qd[1]), (q[2], qd[2])]
+            stamps: tuple[float, ...] = (t_s, t_s, t_s)
+            self._joint_stamp = [t_s, t_s, t_s]
+            position: tuple[float, ...] = q
+            velocity: tuple[float, ...] = qd
+        else:
+            qa, qda = self.encoder_model.measure(self.plant.q, self.plant.qd)
+            for i in range(self.joint_count):
+                if i not in dropped:
+                    self._joint_values[i] = (float(qa[i]), float(qda[i]))
+                    self._joint_stamp[i] = t_s
+            stamps = tuple(self._joint_stamp)
+            position = tuple(v[0] for v in self._joint_values)
+            velocity = tuple(v[1] for v in self._joint_values)
         return JointMeasurement(
             seq=self._joint_seq,
-            stamp_s=tuple(self._joint_stamp),
-            position_rad=tuple(v[0] for v in self._joint_values),
-            velocity_rad_s=tuple(v[1] for v in self._joint_values),
+            stamp_s=stamps,
+            position_rad=position,
+            velocity_rad_s=velocity,
             torque_nm=self.applied_joint_torque_nm,
             temperature_c=tuple(self.servo_temperature_c),
             error_code=tuple(self.servo_error_code),

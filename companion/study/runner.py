@@ -29,7 +29,7 @@ from companion.sim.arm import ArmPlant
 from companion.sim.contact import WallContact
 from companion.sim.coupled import CoupledPlant
 from companion.sim.disturbance import BandLimitedDisturbance
-from companion.sim.quadrotor import QuadrotorPlant
+from companion.sim.quadrotor import QuadrotorPlant, euler_rate_from_body_rate
 from companion.sim.sensors import (
     ForceSensorModel,
     JointEncoderModel,
@@ -402,6 +402,11 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
     pressing = (sc.contact.ramp_start_s, sc.contact.hold_end_s if release_end is None else release_end)
     target = sc.approach.target
     report_every = max(1, steps // 100)
+    # the disturbances at every physics step, in one numpy call each (as the arm scenario)
+    times = np.arange(steps) * dt_phys
+    force_table = dist_force.values(times).tolist()
+    torque_table = dist_torque.values(times).tolist()
+    joint_table = dist_joint.values(times).tolist()
     with _stops_on_divergence():
         for k in range(steps):
             t = k * dt_phys
@@ -409,11 +414,10 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
             if arm_tick:
                 # one pose sample per arm period: the level-frame compensation needs the attitude
                 # at the arm's rate (1 mrad of pitch is ~0.4 mm at the tool)
-                qm, qdm = encoders.measure(plant.q, plant.qd)
-                q = (float(qm[0]), float(qm[1]), float(qm[2]))
-                qd = (float(qdm[0]), float(qdm[1]), float(qdm[2]))
-                meas = _pose(pose_sensor.measure(t, plant.position_m, plant.attitude_rad, plant.velocity_m_s,
-                                                 plant.euler_rate_rad_s))
+                q, qd = encoders.measure_floats(*plant.joint_floats())
+                p_true, att_true, v_true, rate_true = plant.pose_floats()
+                meas = _pose(pose_sensor.measure_floats(t, p_true, att_true, v_true,
+                                                        euler_rate_from_body_rate(att_true, rate_true)))
                 pushing = fm if t >= sc.contact.ramp_start_s else 0.0
                 pose = vc.estimate(dt_arm, meas, q, qd, thrust, torque, pushing)
             if plat_tick:
@@ -461,9 +465,7 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
                             *arm_cmd.network_torque_nm, float(t >= sc.approach.end_s))
             elif plat_tick:
                 applied = vc.rotor_torque(torque, pose)
-            f_dist = dist_force.value(t)
-            plant.step(dt_phys, thrust, applied, tau, (f_dist[0], f_dist[1], f_dist[2]),
-                       tuple(dist_torque.value(t)), tuple(dist_joint.value(t)))
+            plant.step(dt_phys, thrust, applied, tau, force_table[k], torque_table[k], joint_table[k])
             if progress is not None and k % report_every == 0:
                 progress(k / steps)
     columns = {f"arm.{k}": v for k, v in rec_arm.arrays().items()}
