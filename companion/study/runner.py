@@ -458,9 +458,9 @@ def _run_coupled(profile: StudyProfile, variant: builders.ControllerVariant, pro
                 ee = plant.ee_position_world()
                 base_true = plant.position_m + plant.rotation @ np.asarray(mount)
                 q_true = plant.q
-                att_true = plant.attitude_rad
-                rec_arm.add(t, q_true[0] - att_true[1], q_true[1], q_true[2], *q_ref,
-                            ee[0] - base_true[0], ee[2] - base_true[2], float(sum(q_true)) - att_true[1],
+                pitch_true = float(plant.attitude_rad[1])
+                rec_arm.add(t, q_true[0] - pitch_true, q_true[1], q_true[2], *q_ref,
+                            ee[0] - base_true[0], ee[2] - base_true[2], float(sum(q_true)) - pitch_true,
                             *eta_ref, plant.contact_force_n, fm, force_d, *tau,
                             *arm_cmd.network_torque_nm, float(t >= sc.approach.end_s))
             elif plat_tick:
