@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.drivers.base import (
     AttitudeSetpoint,
+    CommandRejectedError,
     CommandTimeoutError,
     DriverConfigError,
     FlightMode,
@@ -631,7 +632,7 @@ def test_quaternion_odometry_and_chunked_statustext_decode() -> None:
 
 
 def test_command_refusal_timeout_and_link_lost_errors() -> None:
-    from companion.drivers.base import CommandRejectedError, LinkLostError
+    from companion.drivers.base import LinkLostError
 
     async def main() -> None:
         async with rig(command_timeout_s=0.2, command_retries=1) as (emu, ap):
@@ -693,5 +694,49 @@ def test_lossy_link_commands_still_succeed_with_retries() -> None:
             assert emu.commands_received[mavlink.MAV_CMD_COMPONENT_ARM_DISARM] >= 4
             assert ap.health().error_counts.get("timeout", 0) >= 3  # the driver saw each loss
             assert ap.status().armed is False and ap.health().connected
+
+    run(main())
+
+
+# ---- parameters ------------------------------------------------------------------------
+
+def test_a_stale_param_value_before_the_echo_is_asked_again_and_a_refusal_is_not() -> None:
+    """PARAM_SET: a PARAM_VALUE with the old value may be the late answer to an earlier read
+    (the emulator here sends it just before its echo): the set is sent again and succeeds.
+    An autopilot that keeps the old value (a parameter it does not let change) refuses."""
+
+    async def main() -> None:
+        async with rig("ardupilot", command_timeout_s=0.2) as (emu, ap):
+            await wait_for(lambda: ap.status().link_ok, 3.0, "link")
+            echo = emu._send_param
+            stale = {"GUID_OPTIONS": 1}  # answers with the old value first, this many times
+
+            def late_then_echo(name: str) -> None:
+                if stale.get(name, 0) > 0:
+                    stale[name] -= 1
+                    new = emu.params[name]
+                    emu.params[name] = (0.0, new[1])
+                    echo(name)  # what an earlier read of it would have answered
+                    emu.params[name] = new
+                echo(name)
+
+            emu._send_param = late_then_echo  # type: ignore[method-assign]
+            assert await ap.set_param("GUID_OPTIONS", 8.0) == 8.0
+            assert emu.received.get("PARAM_SET", 0) == 2 and emu.params["GUID_OPTIONS"][0] == 8.0
+
+            held = emu.params["GUID_TIMEOUT"][0]
+            handle = emu._handle  # a parameter the autopilot keeps: it answers its value, unchanged
+
+            def keep_guid_timeout(m: Any, t: str) -> None:
+                if t == "PARAM_SET" and str(m.param_id).rstrip("\x00") == "GUID_TIMEOUT":
+                    echo("GUID_TIMEOUT")
+                else:
+                    handle(m, t)
+
+            emu._handle = keep_guid_timeout  # type: ignore[method-assign]
+            sets = emu.received.get("PARAM_SET", 0)
+            with pytest.raises(CommandRejectedError, match=f"autopilot holds {held}"):
+                await ap.set_param("GUID_TIMEOUT", held + 1.0)
+            assert emu.received["PARAM_SET"] - sets == ap.config.command_retries + 1
 
     run(main())

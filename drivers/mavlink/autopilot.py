@@ -1291,10 +1291,16 @@ class MavlinkAutopilot(AsyncDevice):
     async def set_param(
         self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32
     ) -> float:
-        """PARAM_SET and wait for the PARAM_VALUE echo; returns the value the autopilot holds."""
+        """PARAM_SET and wait for the PARAM_VALUE echo; returns the value the autopilot holds.
+
+        An echo with another value is asked again (up to ``command_retries`` times) before
+        it counts as a refusal: it may be the late answer to an earlier PARAM_REQUEST_READ
+        of the same parameter that timed out and was sent again (seen on a loaded machine:
+        the read's first answer arrived after its retry's, as the set's "echo")."""
         self._require_open()
         cfg = self.config
         loop = asyncio.get_running_loop()
+        held: float | None = None
         for _ in range(cfg.command_retries + 1):
             fut: asyncio.Future[float] = loop.create_future()
             self._param_waiters.setdefault(name, []).append(fut)
@@ -1305,9 +1311,11 @@ class MavlinkAutopilot(AsyncDevice):
             except TimeoutError:
                 self._errors.count("timeout", f"PARAM_SET {name}")
                 continue
-            if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-6):
-                raise CommandRejectedError(f"PARAM_SET {name}={value}", f"autopilot holds {got}")
-            return got
+            if math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-6):
+                return got
+            held = got
+        if held is not None:
+            raise CommandRejectedError(f"PARAM_SET {name}={value}", f"autopilot holds {held}")
         raise CommandTimeoutError(f"PARAM_SET {name}: no PARAM_VALUE echo")
 
     def _intend(self, armed: bool | None = None, mode: FlightMode | None = None,
