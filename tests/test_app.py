@@ -18,18 +18,29 @@ from companion.runtime.app import AppOptions, run_app
 DATA = Path(__file__).parent / "data"
 
 
-@pytest.fixture(scope="module")
-def paper_flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
-    out = tmp_path_factory.mktemp("paper")
+#: The app flights the tests below look at: every phase of the paper mission, shortened
+#: (2 s ramp, 2 s hold), in the default run; the paper mission itself in the slow run.
+#: (mission, hold [s])
+FLIGHTS = [
+    pytest.param((str(DATA / "every-phase.yaml"), 2.0), id="every-phase"),
+    pytest.param(("paper", 5.0), id="paper", marks=pytest.mark.slow),
+]
+
+
+@pytest.fixture(scope="module", params=FLIGHTS)
+def app_flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+               ) -> tuple[dict, Path, float]:
+    mission, hold_s = request.param
+    out = tmp_path_factory.mktemp("flight")
     profile = load_app_profile(None)  # the default: realistic sensors
     summary = run_app(
-        profile, load_mission("paper"), AppOptions(speed=float("inf"), out_dir=out, status=False)
+        profile, load_mission(mission), AppOptions(speed=float("inf"), out_dir=out, status=False)
     )
-    return summary, out
+    return summary, out, hold_s
 
 
-def test_the_paper_mission_flies_every_phase(paper_flight: tuple[dict, Path]) -> None:
-    summary, out = paper_flight
+def test_the_mission_flies_every_phase(app_flight: tuple[dict, Path, float]) -> None:
+    summary, out, hold_s = app_flight
     assert summary["mission_complete"] is True
     assert summary["phases_completed"] == [
         "preflight",
@@ -43,27 +54,28 @@ def test_the_paper_mission_flies_every_phase(paper_flight: tuple[dict, Path]) ->
         "return",
         "land",
     ]
-    assert summary["hold_samples"] > 4000  # 5 s hold at 1 kHz
+    assert summary["hold_samples"] > 0.8 * hold_s * 1000  # the hold at 1 kHz
     assert summary["force_error_rms_n"] <= 0.05
     assert 4.5 <= summary["force_peak_n"] <= 5.5
     assert json.loads((out / "summary.json").read_text())["mission_complete"] is True
 
 
-def test_the_log_holds_every_loop_and_the_phase_events(paper_flight: tuple[dict, Path]) -> None:
-    _, out = paper_flight
+def test_the_log_holds_every_loop_and_the_phase_events(app_flight: tuple[dict, Path, float]) -> None:
+    summary, out, _ = app_flight
     log = read_log(out / "flight.mcap")
     assert {"/platform", "/arm", "/events", "/timing", "/sim/truth"} <= set(log)
-    assert len(log["/arm"]["t_s"]) > 40_000  # every arm tick from preflight to landing
+    # every arm tick (1 kHz) from preflight to landing
+    assert len(log["/arm"]["t_s"]) >= round(0.99 * summary["duration_s"] * 1000)
     texts = list(log["/events"]["text"])
     assert any("contact started" in t for t in texts) and any("land done" in t for t in texts)
     force = log["/arm"]["force_n"]
     assert float(force.max()) > 4.5 and abs(float(force[-1])) < 0.05  # pressed, then released
 
 
-def test_no_joint_nears_its_torque_limit_in_any_phase(paper_flight: tuple[dict, Path]) -> None:
+def test_no_joint_nears_its_torque_limit_in_any_phase(app_flight: tuple[dict, Path, float]) -> None:
     """Landing and takeoff, where the autopilot flies on its own, included: there the arm's
     reaction is not cancelled and a law tuned for a held base limit-cycled at +-18 N m."""
-    _, out = paper_flight
+    _, out, _ = app_flight
     log = read_log(out / "flight.mcap")
     arm, events = log["/arm"], log["/events"]
     limits = load_app_profile(None).vehicle.arm.torque_limit_nm

@@ -36,9 +36,10 @@ from companion.study.fault_matrix import (
 
 ROW_FIELDS = {"fault", "reaction", "time_to_safe_s", "deadline_s", "force_peak_n", "log_intact", "ok",
               "force_bound_n", "force_bound_from", "force_checked_peak_n"}
-# the rows the default run flies: the reactions that fold the arm away from the wall at
-# once (a stale pose, then the link loss; the link lost outright)
-QUICK_ROWS = ("telemetry_loss", "link_loss")
+# the row the default run flies: the link lost outright, whose reaction folds the arm away
+# from the wall at once (telemetry_loss, a stale pose and then the link loss, folds it the
+# same way: it flies with the whole matrix in the slow run)
+QUICK_ROWS = ("link_loss",)
 MISSION_MAX_FORCE_N = next(p.max_force_n for p in load_mission(MATRIX_MISSION).phases if p.type == "contact")
 
 
@@ -48,7 +49,7 @@ def quick_rows(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[dict[str,
     # in child processes, as the whole matrix runs: a flight in the test process would
     # raise its peak RSS, which Linux reports as the peak of every child it starts later
     # (test_hostile_files.py measures its children's ru_maxrss)
-    run_matrix(out, kinds=QUICK_ROWS, jobs=2)
+    run_matrix(out, kinds=QUICK_ROWS, jobs=2)  # jobs > 1: in a child process
     return json.loads((out / "faults.json").read_text()), out
 
 

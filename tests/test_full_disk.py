@@ -203,6 +203,7 @@ phases:
 """
 
 
+@pytest.mark.slow  # a whole app flight in a child process (the writer's own tests above: default run)
 @needs_tmpfs
 def test_the_app_flies_its_mission_with_the_log_on_a_full_disk(tmp_path: Path) -> None:
     out = tmp_path / "out"
