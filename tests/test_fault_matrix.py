@@ -117,7 +117,17 @@ def test_the_arm_folds_off_the_wall_within_the_force_bound(
     kind: str, quick_rows: tuple[list[dict[str, Any]], Path]
 ) -> None:
     rows, out = quick_rows
-    row = next(r for r in rows if r["fault"] == kind)
+    _check_fold(next(r for r in rows if r["fault"] == kind), out, kind)
+
+
+@pytest.mark.slow
+def test_a_stale_pose_folds_the_arm_off_the_wall_as_well(matrix: Matrix) -> None:
+    _, _, rows, out = matrix
+    _check_fold(next(r for r in rows if r["fault"] == "telemetry_loss"), out, "telemetry_loss")
+
+
+def _check_fold(row: dict[str, Any], out: Path, kind: str) -> None:
+    """A row whose reaction pulls the tool straight back, then folds the arm."""
     _check_row(row, out)
     assert row["force_peak_n"] < 3.5  # 3 N held: no rebound into the wall on the way out
     events = read_log(out / kind / "flight.mcap")["/events"]
