@@ -431,7 +431,7 @@ class SimJointActuators(AsyncDevice):
         assert self._gate is not None
         fresh = [i for i in range(self.joint_count) if m.stamp_s[i] != self._received_t[i]]
         for i in fresh:
-            self._gate.owe(i)
+            self._gate.owe(i, math.inf)  # answered at once, below
             self._received_t[i] = m.stamp_s[i]
         forge = self.world.forged_joint_replies
         if forge is not None:

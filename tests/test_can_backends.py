@@ -662,3 +662,47 @@ def test_readings_are_the_middle_of_their_quantisation_bin() -> None:
             assert max(abs(e) for e in errs) <= 0.5 * steps[name] * (1 + 1e-6), name
 
     asyncio.run(main())
+
+
+def test_replies_late_behind_a_stalled_loop_are_owed_until_due() -> None:
+    """A loop that stalls sends five commands before it reads any reply (a loaded machine);
+    the servo's five replies are all owed, none an excess. A reply is owed until
+    4 * reply_timeout_s after its command: one later than that, with nothing else owed, is a
+    second sender's."""
+    joint = MitJointConfig(can_id=0x21, limits=AK80_9, direction=1, zero_offset_rad=0.0)
+    now = [0.0]
+
+    async def main() -> None:
+        ch = channel()
+        act = CanJointActuators(CanBusConfig("virtual", ch, polled=True), (joint,), "arm.can",
+                                reply_timeout_s=0.005, clock=lambda: now[0])
+        peer = can.Bus(interface="virtual", channel=ch)
+
+        def reply() -> None:
+            data = encode_reply(0x21, 0.3, 0.0, 0.1, 40.0, 0, AK80_9)
+            peer.send(can.Message(arbitration_id=0x0, data=data, is_extended_id=False))
+
+        try:
+            async with act:
+                enabling = asyncio.create_task(act.enable())
+                await asyncio.sleep(0.002)
+                reply()
+                await enabling
+                for _ in range(5):
+                    act.send_torques(JointTorqueCommand(now[0], (0.1,)))
+                    now[0] += 0.002
+                for _ in range(5):
+                    reply()
+                now[0] += 0.002  # read 12 ms after the first command, 2 ms after the last
+                assert act.latest() is not None
+                assert act.health().error_counts.get("excess_reply", 0) == 0
+                act.send_torques(JointTorqueCommand(now[0], (0.1,)))
+                now[0] += 4 * 0.005 + 0.001  # past the command's due time
+                reply()
+                act.latest()
+                counts = act.health().error_counts
+                assert counts.get("excess_reply", 0) == 1, dict(counts)
+        finally:
+            peer.shutdown()
+
+    asyncio.run(main())

@@ -597,7 +597,7 @@ def prop_servo_frames(frames: list[can.Message]) -> None:
         h0 = act.health()
         state0 = (list(act._pos), list(act._vel), list(act._tau), list(act._temp), list(act._err))
         for i in range(len(JOINTS)):  # as if a command had gone to every joint: a reply is owed
-            act._gate.owe(i)
+            act._gate.owe(i, math.inf)
         timed(act._on_frame, msg)
         h1 = act.health()
         used = h1.samples - h0.samples

@@ -9,9 +9,10 @@ output frame (N, N m).
 
 :class:`JointReplyGate`: per joint, a reply is compared with the joint's last believed one
 (the joint's speed limit, the last two torque commands, the rate a winding's temperature
-can change) and with the replies the joint owes (one per frame sent to it): a reply beyond
-those is a second sender; two within ``contest_window_s`` make the joint *contested*,
-nothing of it believed until ``contest_hold_s`` after the last.
+can change) and with the replies the joint owes (one per frame sent to it, until the
+frame's reply is due): a reply beyond those is a second sender; two within
+``contest_window_s`` make the joint *contested*, nothing of it believed until
+``contest_hold_s`` after the last.
 
 :class:`ForceReadingGate`: a reading sooner than half a period after the last believed one
 (``rate_hz``), or one whose components changed faster than the sensor's output can, is
@@ -21,6 +22,7 @@ not believed.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -29,9 +31,10 @@ from companion.drivers.can.mit_codec import MitJointConfig
 __all__ = ["MAX_FORCE_RATE_N_S", "MAX_TORQUE_RATE_NM_S", "TEMPERATURE_CONFIRM_S", "ForceReadingGate",
            "JointGateLimits", "JointReplyGate"]
 
-# replies a joint may owe at most: a reply late past the next command is no excess, and a
-# run of lost replies does not let a stranger answer unnoticed later
-OWED_CAP = 2
+# replies a joint may owe at most; each is owed only until it is due, so that replies late
+# behind a stalled loop are no excess, and a run of lost replies does not let a stranger
+# answer unnoticed later
+OWED_CAP = 8
 TEMPERATURE_CONFIRM_S = 0.02  # a temperature step every reply confirms this long is believed [s]
 # the fastest a force sensor's output can change (force_sensor.py: four times a tool meeting
 # the paper's wall, Table 1 k_t = 10^4 N/m, at 0.05 m/s) [N/s, N m/s]
@@ -88,7 +91,7 @@ class JointReplyGate:
         self._fresh = [True] * n  # no believed reply to compare the next one with
         self._cmd_tau = [(0.0, 0.0)] * n  # the last two torque commands, clamped to the range
         self._commanded = [False] * n  # a torque command went out since enable
-        self._owed = [0] * n
+        self._owed: list[deque[float]] = [deque(maxlen=OWED_CAP) for _ in range(n)]  # due at [s]
         self._last_excess = [-math.inf] * n
         self._contested_until = [-math.inf] * n
         # per joint: a temperature not yet believed (value °C, first seen s, last seen s)
@@ -96,9 +99,10 @@ class JointReplyGate:
 
     # -- what went out -------------------------------------------------------------------
 
-    def owe(self, i: int) -> None:
-        """A frame went out to joint ``i``: it owes one reply more (at most ``OWED_CAP``)."""
-        self._owed[i] = min(self._owed[i] + 1, OWED_CAP)
+    def owe(self, i: int, due_s: float) -> None:
+        """A frame went out to joint ``i``: it owes one reply more until ``due_s`` [s] (at
+        most ``OWED_CAP`` replies, the oldest forgotten first)."""
+        self._owed[i].append(due_s)
 
     def commanded(self, i: int, tau_nm: float) -> None:
         """A torque command ``tau_nm`` [N m] went out to joint ``i`` (clamped to its range;
@@ -122,9 +126,13 @@ class JointReplyGate:
     # -- what came in --------------------------------------------------------------------
 
     def excess(self, i: int, now: float) -> bool:
-        """True (counted) if joint ``i`` owes no reply: a second sender in its name."""
-        if self._owed[i] > 0:
-            self._owed[i] -= 1
+        """True (counted) if joint ``i`` owes no reply at ``now`` [s]: a second sender in its
+        name. A reply past its due time is no longer owed."""
+        owed = self._owed[i]
+        while owed and owed[0] < now:
+            owed.popleft()
+        if owed:
+            owed.popleft()
             return False
         if now - self._last_excess[i] <= self.contest_window_s:
             self._contested_until[i] = now + self.contest_hold_s

@@ -48,8 +48,9 @@ moved is believed again.
 
 Two senders in one joint's name: a servo in MIT mode answers every frame sent to it once,
 never on its own. A reply beyond the frames sent to the joint (``excess_reply``; what it
-owes is capped at two, so a late reply crossing the next command is no excess) proves a
-second sender, and nothing tells which of the two replies is the servo's. One excess
+owes is capped at eight, each owed until ``4 * reply_timeout_s`` after its command, or
+``enable_timeout_s`` after a mode frame, so that replies late behind a stalled loop are no
+excess) proves a second sender, and nothing tells which of the two replies is the servo's. One excess
 reply is refused alone (a single forged 120 °C switches nothing off). A second one
 within ``contest_window_s`` makes the joint *contested*: no reply of it is believed until
 ``contest_hold_s`` after the last excess one, so its reply age grows and the supervisor's
@@ -271,7 +272,7 @@ class CanJointActuators(AsyncDevice):
         waiting: list[int] = []
         for i, joint in enumerate(self.joints):
             if self._link.send_nowait(joint.can_id, EXIT_MOTOR_MODE):
-                self._gate.owe(i)
+                self._gate.owe(i, t0 + self._enable_timeout_s)
                 waiting.append(i)
             else:
                 problems.append(
@@ -311,7 +312,7 @@ class CanJointActuators(AsyncDevice):
                 if not self._link.send_nowait(self.joints[i].can_id, data):
                     self._errors.count("send", f"{what} to joint {i}")
                 else:
-                    self._gate.owe(i)
+                    self._gate.owe(i, t0 + self._enable_timeout_s)
             deadline = t0 + self._enable_timeout_s
             while True:
                 self._link.poll()  # a polled link delivers the replies here
@@ -352,7 +353,7 @@ class CanJointActuators(AsyncDevice):
         self._unwrap[joint_index].reset()
         self._gate.forget(joint_index)
         if self._link.send_nowait(joint.can_id, ZERO_POSITION):
-            self._gate.owe(joint_index)
+            self._gate.owe(joint_index, self._clock() + self._enable_timeout_s)
         await asyncio.sleep(0.01)
 
     # -- per cycle -------------------------------------------------------------------
@@ -371,6 +372,7 @@ class CanJointActuators(AsyncDevice):
             self._errors.count("not_enabled", "send_torques before enable()")
             return
         now = self._clock()
+        due = now + 4.0 * self._reply_timeout_s
         link = self._link
         pending = self._pending_since
         for i, joint in enumerate(self.joints):
@@ -387,7 +389,7 @@ class CanJointActuators(AsyncDevice):
             if not link.send_nowait(joint.can_id, data):
                 self._errors.count("send", f"joint {i}: send failed")
                 continue
-            self._gate.owe(i)
+            self._gate.owe(i, due)
             if pending[i] is None:
                 pending[i] = now
 
