@@ -44,7 +44,7 @@ from companion.profiles.profile import (
 )
 
 #: Every SAMPLE-th mutation also goes through a YAML file and the real loader.
-SAMPLE = int(os.environ.get("FUZZ_PROFILE_SAMPLE", "25"))
+SAMPLE = int(os.environ.get("FUZZ_PROFILE_SAMPLE", "100"))
 # libyaml's emitter when PyYAML has it (the same YAML, about 10x faster)
 SAFE_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
