@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -39,6 +40,12 @@ def app_flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPath
     return summary, out, hold_s
 
 
+@pytest.fixture(scope="module")
+def app_log(app_flight: tuple[dict, Path, float]) -> dict[str, dict[str, Any]]:
+    """The flight's log, read once for the tests below."""
+    return read_log(app_flight[1] / "flight.mcap")
+
+
 def test_the_mission_flies_every_phase(app_flight: tuple[dict, Path, float]) -> None:
     summary, out, hold_s = app_flight
     assert summary["mission_complete"] is True
@@ -60,9 +67,11 @@ def test_the_mission_flies_every_phase(app_flight: tuple[dict, Path, float]) -> 
     assert json.loads((out / "summary.json").read_text())["mission_complete"] is True
 
 
-def test_the_log_holds_every_loop_and_the_phase_events(app_flight: tuple[dict, Path, float]) -> None:
-    summary, out, _ = app_flight
-    log = read_log(out / "flight.mcap")
+def test_the_log_holds_every_loop_and_the_phase_events(
+    app_flight: tuple[dict, Path, float], app_log: dict[str, dict[str, Any]]
+) -> None:
+    summary, _, _ = app_flight
+    log = app_log
     assert {"/platform", "/arm", "/events", "/timing", "/sim/truth"} <= set(log)
     # every arm tick (1 kHz) from preflight to landing
     assert len(log["/arm"]["t_s"]) >= round(0.99 * summary["duration_s"] * 1000)
@@ -72,11 +81,10 @@ def test_the_log_holds_every_loop_and_the_phase_events(app_flight: tuple[dict, P
     assert float(force.max()) > 4.5 and abs(float(force[-1])) < 0.05  # pressed, then released
 
 
-def test_no_joint_nears_its_torque_limit_in_any_phase(app_flight: tuple[dict, Path, float]) -> None:
+def test_no_joint_nears_its_torque_limit_in_any_phase(app_log: dict[str, dict[str, Any]]) -> None:
     """Landing and takeoff, where the autopilot flies on its own, included: there the arm's
     reaction is not cancelled and a law tuned for a held base limit-cycled at +-18 N m."""
-    _, out, _ = app_flight
-    log = read_log(out / "flight.mcap")
+    log = app_log
     arm, events = log["/arm"], log["/events"]
     limits = load_app_profile(None).vehicle.arm.torque_limit_nm
     t = np.asarray(arm["t_s"])

@@ -833,14 +833,17 @@ def _column(values: list[Any]) -> np.ndarray:
     """A column as the narrowest array: bool, float (missing/null -> NaN), else str (object
     when the strings are so long that a fixed-width array would exceed
     :data:`_MAX_TEXT_ARRAY_BYTES`)."""
-    present = [v for v in values if v is not None]
-    if present and all(isinstance(v, bool) for v in present) and len(present) == len(values):
+    # the values are JSON's (None, bool, int, float, str, list, dict): their exact types decide
+    types = {type(v) for v in values}
+    if types == {bool}:
         return np.asarray(values, dtype=bool)
-    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
+    if types <= {int, float, type(None)}:
         try:
-            if present and len(present) == len(values) and all(isinstance(v, int) for v in present):
+            if types == {int}:
                 return np.asarray(values, dtype=np.int64)
-            return np.asarray([np.nan if v is None else v for v in values], dtype=float)
+            if type(None) in types:
+                return np.asarray([np.nan if v is None else v for v in values], dtype=float)
+            return np.asarray(values, dtype=float)
         except OverflowError:  # an integer beyond int64 and float: kept as text
             pass
     texts = ["" if v is None else str(v) for v in values]
