@@ -104,7 +104,7 @@ _UNITS = {
 _SUFFIX_UNITS = (("_us", "µs"), ("_ms", "ms"), ("_nm", "N m"), ("_n", "N"), ("_m", "m"),
                  ("_rad", "rad"), ("_s", "s"), ("_hz", "Hz"), ("_c", "°C"))
 _NAMES = {
-    "x": "position x", "y": "position y", "z": "position z (down)", "tool_x": "tool x",
+    "x": "position x", "y": "position y", "z": "position z (up)", "tool_x": "tool x",
     "tool_z": "tool z", "roll": "roll", "pitch": "pitch", "yaw": "yaw",
     "q1": "joint 1", "q2": "joint 2", "q3": "joint 3", "tau1": "joint 1 torque",
     "tau2": "joint 2 torque", "tau3": "joint 3 torque", "thrust": "thrust", "force": "force",
