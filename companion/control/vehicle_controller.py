@@ -111,6 +111,7 @@ class VehicleController:
         joint_command_delay_ticks: int = 0,
         hold_in_body_frame: bool = False,
         wall_tracker: ContactWallTracker | None = None,
+        contact_velocity_bandwidth_hz: float = 0.0,
     ) -> None:
         """``max_torque_nm``: rotor torque limits for :meth:`rotor_torque` [N m].
         ``predictor``: latency compensation for :meth:`estimate` (None: pass-through).
@@ -136,7 +137,10 @@ class VehicleController:
         position and stiffness from the tool's WORLD x (the pose's arm base plus the
         kinematics) and the force, so the platform's motion is not read as the wall's;
         the stiffness estimate replaces ``wall_stiffness_n_m`` in the impedance target and
-        in :meth:`wall_distance`. None: the wall of the :class:`ContactTarget` and ``k_t``."""
+        in :meth:`wall_distance`. None: the wall of the :class:`ContactTarget` and ``k_t``.
+        ``contact_velocity_bandwidth_hz`` [Hz] (0 = off): while the measured force exceeds
+        ``contact_wall_min_force_n``, the tool's velocity along the wall normal is the
+        force's below this crossover and the kinematics' above it (:meth:`contact_velocity`)."""
         self.platform = platform
         self.arm = arm
         self.impedance = impedance
@@ -165,6 +169,9 @@ class VehicleController:
         self._acting_arm_torque: Triple = (0.0, 0.0, 0.0)
         self.hold_in_body_frame = hold_in_body_frame
         self.wall_tracker = wall_tracker
+        self.contact_velocity_bandwidth_hz = contact_velocity_bandwidth_hz
+        self._contact_p: float | None = None  # the complementary filter's penetration [m] (None: off)
+        self.contact_velocity_correction_m_s = 0.0
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float | None,
                  platform_torque_nm: Triple | None, contact_force_n: float = 0.0,
@@ -352,7 +359,10 @@ class VehicleController:
         x_d, xd_d, xdd_d = self.impedance.step(wall, target.force_n, target.force_rate_n_s, force_n,
                                                stiffness)
         eta = (x_d, target.z_m, target.phi_rad)
-        ref = ArmReference(ArmSpace.TASK, eta, (xd_d - base_vx, 0.0, 0.0), (xdd_d, 0.0, 0.0))
+        # the law's velocity error is J qd_level - (ref); shifting the reference by -dv makes
+        # it the fused estimate's: (J qd_level + base_vx + dv) - xd_d
+        dv = self.contact_velocity(dt, ql, qdl, base_vx, force_n, stiffness)
+        ref = ArmReference(ArmSpace.TASK, eta, (xd_d - base_vx - dv, 0.0, 0.0), (xdd_d, 0.0, 0.0))
         cmd = self.arm.step(dt, ref, ArmMeasurement(ql, qdl, force_n))
         self._after_arm(cmd, force_n, ql, eta)
         return cmd
@@ -376,6 +386,43 @@ class VehicleController:
             a = 1.0 - math.exp(-2.0 * math.pi * self.contact_wall_bandwidth_hz * dt)
             self._wall_correction_m += a * (from_contact - from_pose - self._wall_correction_m)
         return from_pose + self._wall_correction_m
+
+    def contact_velocity(self, dt: float, q_level: Triple, qd_level: Triple, base_vx_m_s: float,
+                         force_n: float, stiffness_n_m: float | None = None) -> float:
+        """Correction [m/s] to the tool's world x velocity while pressing: a first-order
+        complementary filter (Higgins, IEEE Trans. AES 11(3), 1975) of the kinematic velocity
+        ``v_kin = base_vx + J_x(q_level) qd_level`` (encoders, the pose's velocity and the
+        gyro's pitch rate: ~1 mm/s of noise per sample from 3 mrad/s of gyro noise on the
+        ~0.4 m from the body to the tool) and of the penetration the force sensor measures,
+        ``y = F / k`` (0.01 N of noise is 1 um at 10 kN/m; the wall is at rest)::
+
+            p^- = p + T v_kin,    p = p^- + a (y - p^-),    a = 1 - exp(-2 pi f_c T)
+            v = (p - p_prev) / T = v_kin + a (y - p^-) / T
+
+        i.e. ``v = s/(s + w_c) v_kin + w_c/(s + w_c) dy/dt``: the force's rate below the
+        crossover ``f_c = contact_velocity_bandwidth_hz``, the kinematics above. Returns
+        ``v - v_kin``; 0 below ``contact_wall_min_force_n`` [N] or with ``f_c`` 0. Why: the
+        task-space law turns a velocity error ``n`` into a tool position error
+        ``n (lambda + kappa) / (s^2 + (lambda + kappa) s + lambda kappa)`` (Eq. 42 with
+        ``s_dot = -K_a(s)``; 0.01 s at DC with 200 /s each), so the kinematic velocity's
+        noise below ~30 Hz went to the wall as ~100 N per m/s of velocity error: most of the
+        app's hold error. ``k``: ``stiffness_n_m`` (the online estimate), else ``k_t``."""
+        f_c = self.contact_velocity_bandwidth_hz
+        if f_c <= 0.0 or force_n <= self.contact_wall_min_force_n:
+            self._contact_p = None
+            self.contact_velocity_correction_m_s = 0.0
+            return 0.0
+        k_wall = stiffness_n_m or self.wall_stiffness_n_m
+        y = force_n / k_wall
+        jx = self.arm.kinematics.jacobian(q_level)[0]
+        v_kin = base_vx_m_s + jx[0] * qd_level[0] + jx[1] * qd_level[1] + jx[2] * qd_level[2]
+        if self._contact_p is None:  # from the first sample on: no correction at the start
+            self._contact_p = y - dt * v_kin
+        p_pred = self._contact_p + dt * v_kin
+        a = 1.0 - math.exp(-2.0 * math.pi * f_c * dt)
+        self._contact_p = p_pred + a * (y - p_pred)
+        self.contact_velocity_correction_m_s = a * (y - p_pred) / dt
+        return self.contact_velocity_correction_m_s
 
     def _after_arm(self, cmd: ArmCommand, force_n: float, q_level: Triple, ref_tool: Triple) -> None:
         self._acting_arm_torque = self.last_arm_torque  # still acting for one more period (delay 1)

@@ -405,6 +405,10 @@ class EstimationCfg(Strict):
     contact_wall_bandwidth_hz: float = _f(0.0, unit="Hz", ge=0.0, le=400.0,
                                           doc="wall distance from the tool's contact below this (0 = off)")
     contact_wall_min_force_n: float = _f(0.5, unit="N", ge=0.0, le=50.0, doc="contact threshold for it")
+    contact_velocity_bandwidth_hz: float = _f(
+        0.0, unit="Hz", ge=0.0, le=400.0,
+        doc="while pressing, the tool's velocity from the force's rate below this, from the kinematics "
+            "above (0 = kinematics only)")
 
     @model_validator(mode="before")
     @classmethod

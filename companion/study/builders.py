@@ -200,6 +200,7 @@ def build_vehicle_controller(profile: EstimatingProfile, variant: ControllerVari
         joint_command_delay_ticks=est.joint_command_delay_ticks if est.enabled else 0,
         hold_in_body_frame=profile.arm.hold_frame == "body",
         wall_tracker=wall_tracker,
+        contact_velocity_bandwidth_hz=est.contact_velocity_bandwidth_hz if est.enabled else 0.0,
     )
 
 
