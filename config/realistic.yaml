@@ -57,3 +57,13 @@ estimation:
   # loop: nearly pass-through.
   contact_wall_bandwidth_hz: 400.0
   contact_wall_min_force_n: 0.5
+  # while pressing, the tool's velocity along the wall is the force's rate (F / k_t
+  # differentiated) below this and the kinematics' above (VehicleController.contact_velocity):
+  # the kinematic velocity carries the pose's velocity noise and 3 mrad/s of gyro noise on
+  # ~0.4 m of lever, and the task-space law turns a velocity error below ~30 Hz into ~0.01 s
+  # of tool position, ~100 N per m/s on this wall. Hold error RMS of `companion --sim
+  # --speed inf`, seed 1: 0.043 N without, 0.031 / 0.027 / 0.026 / 0.025 N at 30 / 80 / 150 /
+  # 300 Hz (switching off the pose's position and velocity noise instead: 0.028 N; the
+  # gyro's: 0.034 N; the encoders' or the force sensor's: 0.043 / 0.042 N). Only on a wall
+  # the touch shows about as stiff as assumed: on a 2x wall it was 0.18 N against 0.06 N.
+  contact_velocity_bandwidth_hz: 150.0

@@ -21,8 +21,19 @@ def _controller(bandwidth_hz: float) -> VehicleController:
     return builders.build_vehicle_controller(profile, builders.variant_of("ngftsmc"))
 
 
+def _touch(vc: VehicleController, stiffness_n_m: float = 1e4, speed_m_s: float = 0.01) -> None:
+    """The guarded move meets a wall of this stiffness at this speed (the touch check)."""
+    for _ in range(20):
+        assert vc.contact_velocity(DT, Q, STILL, speed_m_s, 0.0) == 0.0
+    first = 0.15
+    assert vc.contact_velocity(DT, Q, STILL, speed_m_s, first) == 0.0
+    assert vc.contact_velocity(DT, Q, STILL, speed_m_s, first + stiffness_n_m * speed_m_s * DT) == 0.0
+
+
 def _fused(vc: VehicleController, v_kin: np.ndarray, force: np.ndarray) -> np.ndarray:
-    """The fused velocity [m/s] for kinematic velocities carried by the base (joints still)."""
+    """The fused velocity [m/s] for kinematic velocities carried by the base (joints still),
+    after a touch of the assumed wall."""
+    _touch(vc)
     return np.array([v + vc.contact_velocity(DT, Q, STILL, float(v), float(f))
                      for v, f in zip(v_kin, force, strict=True)])
 
@@ -64,10 +75,28 @@ def test_a_real_motion_passes_unchanged() -> None:
 
 def test_off_below_the_contact_force_and_without_a_bandwidth() -> None:
     vc = _controller(50.0)
+    _touch(vc)
+    assert vc.touch_stiffness_n_m is not None and abs(vc.touch_stiffness_n_m - 1e4) < 1.0
     assert vc.contact_velocity(DT, Q, STILL, 0.01, 0.3) == 0.0  # below contact_wall_min_force_n
     vc.contact_velocity(DT, Q, STILL, 0.0, 5.0)
     assert vc.contact_velocity(DT, Q, STILL, 0.01, 5.0) != 0.0  # pressing: corrected
     assert vc.contact_velocity(DT, Q, STILL, 0.01, 0.3) == 0.0  # and off again after the release
     plain = _controller(0.0)
+    _touch(plain)
     plain.contact_velocity(DT, Q, STILL, 0.0, 5.0)
     assert plain.contact_velocity(DT, Q, STILL, 0.01, 5.0) == 0.0
+
+
+def test_off_on_a_wall_the_touch_shows_much_stiffer_or_softer_than_assumed() -> None:
+    """There the force's rate is not the tool's velocity (r times it on a wall r times
+    stiffer; on a 10x wall the fused loop broke the contact): the kinematics alone."""
+    for stiffness in (1e5, 2e3):
+        vc = _controller(50.0)
+        _touch(vc, stiffness)
+        assert vc.touch_stiffness_n_m is not None and abs(vc.touch_stiffness_n_m / stiffness - 1.0) < 1e-6
+        vc.contact_velocity(DT, Q, STILL, 0.0, 5.0)
+        assert vc.contact_velocity(DT, Q, STILL, 0.01, 5.0) == 0.0
+    slow = _controller(50.0)  # touched without moving (the wall came to the tool): no check possible
+    _touch(slow, 1e4, speed_m_s=0.0)
+    slow.contact_velocity(DT, Q, STILL, 0.0, 5.0)
+    assert slow.contact_velocity(DT, Q, STILL, 0.01, 5.0) == 0.0

@@ -18,6 +18,9 @@ a stiff wall asks for, so this module adds what the companion knows about the co
   position and stiffness from the tool's world x and the force, so the impedance loop
   does not depend on knowing the wall (a 10x stiffer wall than assumed left 0.44 N of
   static error, whose push drove the platform 25 mm back and the arm to full stretch);
+* optional fusion of the tool's velocity with the force sensor while pressing
+  (:meth:`VehicleController.contact_velocity`): the force's rate below a crossover, the
+  kinematics above, on a wall the touch showed to be about as stiff as assumed;
 * optional latency compensation of the measured pose (:meth:`VehicleController.estimate`,
   a :class:`~companion.control.state_predictor.PosePredictor`): attitude and rates are
   integrated forward through their latency with the commanded body torques, position and
@@ -140,7 +143,8 @@ class VehicleController:
         in :meth:`wall_distance`. None: the wall of the :class:`ContactTarget` and ``k_t``.
         ``contact_velocity_bandwidth_hz`` [Hz] (0 = off): while the measured force exceeds
         ``contact_wall_min_force_n``, the tool's velocity along the wall normal is the
-        force's below this crossover and the kinematics' above it (:meth:`contact_velocity`)."""
+        force's below this crossover and the kinematics' above it, on a wall the touch
+        showed to be about as stiff as ``wall_stiffness_n_m`` (:meth:`contact_velocity`)."""
         self.platform = platform
         self.arm = arm
         self.impedance = impedance
@@ -172,6 +176,9 @@ class VehicleController:
         self.contact_velocity_bandwidth_hz = contact_velocity_bandwidth_hz
         self._contact_p: float | None = None  # the complementary filter's penetration [m] (None: off)
         self.contact_velocity_correction_m_s = 0.0
+        self._touch_speed: float | None = None  # the tool's speed towards the wall before the touch [m/s]
+        self._touch_force: float | None = None  # the first force sample of the touch [N]
+        self.touch_stiffness_n_m: float | None = None  # the wall's stiffness as the touch showed it
 
     def estimate(self, dt: float, pose: Pose, q: Triple, qd: Triple, thrust_n: float | None,
                  platform_torque_nm: Triple | None, contact_force_n: float = 0.0,
@@ -344,6 +351,8 @@ class VehicleController:
         tool_world = base_x + self.arm.kinematics.forward(ql)[0] if tracker is not None else math.nan
         if not self.in_contact:
             self.impedance.reset()
+            self._touch_speed = self._touch_force = self.touch_stiffness_n_m = None
+            self._contact_p = None
             if tracker is not None:
                 # the search starts where the tool is, not at the assumed wall: the tool's
                 # reference then starts at the tool (no step at the hand-over from the
@@ -387,35 +396,72 @@ class VehicleController:
             self._wall_correction_m += a * (from_contact - from_pose - self._wall_correction_m)
         return from_pose + self._wall_correction_m
 
+    #: the touch check of :meth:`contact_velocity`: a force sample above this starts it [N]
+    #: (ten times the force sensor's noise)
+    TOUCH_FORCE_N = 0.1
+    #: the fusion is used only on a wall the touch shows within these factors of the
+    #: stiffness it assumes (the touch reads ~0.8x: the tool slows as the force builds;
+    #: measured on seed 1: 0.77x on the assumed wall, 0.67x / 0.82x / 0.80x on walls 0.5x /
+    #: 2x / 10x as stiff; with the fusion the 2x wall's hold error was 0.18 N against 0.06 N)
+    TOUCH_STIFFNESS_RATIO = (0.5, 1.25)
+    #: and only after a touch at least this fast [m/s] (the guarded move's 10 mm/s)
+    TOUCH_MIN_SPEED_M_S = 0.002
+
     def contact_velocity(self, dt: float, q_level: Triple, qd_level: Triple, base_vx_m_s: float,
                          force_n: float, stiffness_n_m: float | None = None) -> float:
         """Correction [m/s] to the tool's world x velocity while pressing: a first-order
         complementary filter (Higgins, IEEE Trans. AES 11(3), 1975) of the kinematic velocity
         ``v_kin = base_vx + J_x(q_level) qd_level`` (encoders, the pose's velocity and the
         gyro's pitch rate: ~1 mm/s of noise per sample from 3 mrad/s of gyro noise on the
-        ~0.4 m from the body to the tool) and of the penetration the force sensor measures,
-        ``y = F / k`` (0.01 N of noise is 1 um at 10 kN/m; the wall is at rest)::
+        ~0.4 m from the body to the tool, more from the pose's velocity) and of the
+        penetration the force sensor measures, ``y = F / k`` (0.01 N of noise is 1 um at
+        10 kN/m; the wall is at rest)::
 
             p^- = p + T v_kin,    p = p^- + a (y - p^-),    a = 1 - exp(-2 pi f_c T)
             v = (p - p_prev) / T = v_kin + a (y - p^-) / T
 
         i.e. ``v = s/(s + w_c) v_kin + w_c/(s + w_c) dy/dt``: the force's rate below the
         crossover ``f_c = contact_velocity_bandwidth_hz``, the kinematics above. Returns
-        ``v - v_kin``; 0 below ``contact_wall_min_force_n`` [N] or with ``f_c`` 0. Why: the
-        task-space law turns a velocity error ``n`` into a tool position error
-        ``n (lambda + kappa) / (s^2 + (lambda + kappa) s + lambda kappa)`` (Eq. 42 with
-        ``s_dot = -K_a(s)``; 0.01 s at DC with 200 /s each), so the kinematic velocity's
-        noise below ~30 Hz went to the wall as ~100 N per m/s of velocity error: most of the
-        app's hold error. ``k``: ``stiffness_n_m`` (the online estimate), else ``k_t``."""
+        ``v - v_kin``. Why: the task-space law turns a velocity error ``n`` into a tool
+        position error ``n (lambda + kappa) / (s^2 + (lambda + kappa) s + lambda kappa)``
+        (Eq. 42 with ``s_dot = -K_a(s)``; 0.01 s at DC with 200 /s each), so the kinematic
+        velocity's noise below ~30 Hz reached the wall as ~100 N per m/s: most of the app's
+        hold error. ``k``: ``stiffness_n_m`` (the online estimate), else ``k_t``.
+
+        ``dy/dt`` is the tool's velocity only if ``k`` is the wall's: on a wall ``r`` times
+        stiffer it reads ``r`` times the velocity, and the loop's damping below ``f_c``,
+        ``r`` times its design and lagged by the force's latency, broke the contact on a
+        10x wall. So the touch checks the wall first: the tool meets it at the guarded
+        move's speed ``v0`` (the kinematic velocity low-passed before the touch), and the
+        force's step over the tick after its first sample above ``TOUCH_FORCE_N`` gives
+        ``k_touch = (F_2 - F_1) / (T v0)``. Only within ``TOUCH_STIFFNESS_RATIO`` times ``k``
+        (and after a touch faster than ``TOUCH_MIN_SPEED_M_S``) is the filter used, from
+        ``contact_wall_min_force_n`` [N] of force on; otherwise (and with ``f_c`` 0): 0."""
         f_c = self.contact_velocity_bandwidth_hz
-        if f_c <= 0.0 or force_n <= self.contact_wall_min_force_n:
+        if f_c <= 0.0:
+            return 0.0
+        k_wall = stiffness_n_m or self.wall_stiffness_n_m
+        jx = self.arm.kinematics.jacobian(q_level)[0]
+        v_kin = base_vx_m_s + jx[0] * qd_level[0] + jx[1] * qd_level[1] + jx[2] * qd_level[2]
+        if self.touch_stiffness_n_m is None:
+            if self._touch_force is None:
+                if force_n < self.TOUCH_FORCE_N:
+                    b = 1.0 - math.exp(-2.0 * math.pi * 30.0 * dt)  # ~5 ms of averaging
+                    v0 = self._touch_speed
+                    self._touch_speed = v_kin if v0 is None else v0 + b * (v_kin - v0)
+                    return 0.0
+                self._touch_force = force_n
+                return 0.0
+            v0 = self._touch_speed if self._touch_speed is not None else 0.0
+            k_touch = (force_n - self._touch_force) / (dt * v0) if v0 >= self.TOUCH_MIN_SPEED_M_S else 0.0
+            self.touch_stiffness_n_m = k_touch
+        low, high = self.TOUCH_STIFFNESS_RATIO
+        if (force_n <= self.contact_wall_min_force_n
+                or not k_wall * low <= self.touch_stiffness_n_m <= k_wall * high):
             self._contact_p = None
             self.contact_velocity_correction_m_s = 0.0
             return 0.0
-        k_wall = stiffness_n_m or self.wall_stiffness_n_m
         y = force_n / k_wall
-        jx = self.arm.kinematics.jacobian(q_level)[0]
-        v_kin = base_vx_m_s + jx[0] * qd_level[0] + jx[1] * qd_level[1] + jx[2] * qd_level[2]
         if self._contact_p is None:  # from the first sample on: no correction at the start
             self._contact_p = y - dt * v_kin
         p_pred = self._contact_p + dt * v_kin
