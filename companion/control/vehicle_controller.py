@@ -402,7 +402,9 @@ class VehicleController:
     #: the fusion is used only on a wall the touch shows within these factors of the
     #: stiffness it assumes (the touch reads ~0.8x: the tool slows as the force builds;
     #: measured on seed 1: 0.77x on the assumed wall, 0.67x / 0.82x / 0.80x on walls 0.5x /
-    #: 2x / 10x as stiff; with the fusion the 2x wall's hold error was 0.18 N against 0.06 N)
+    #: 2x / 10x as stiff; with the fusion the 2x wall's hold error was 0.18 N against 0.06 N).
+    #: One tick of force is a noisy reading: on the assumed wall seeds 2 and 6 read 0.95x and
+    #: 1.45x (seed 6 met the wall at 9.5 mm/s, not 11.9), so seed 6 flies without the fusion.
     TOUCH_STIFFNESS_RATIO = (0.5, 1.25)
     #: and only after a touch at least this fast [m/s] (the guarded move's 10 mm/s)
     TOUCH_MIN_SPEED_M_S = 0.002
