@@ -9,17 +9,20 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.cli import main
 from companion.control.variants import ControllerVariant
 from companion.control.vehicle_controller import Pose
-from companion.flightlog.recorder import Recorder
+from companion.flightlog.recorder import EVENTS_TOPIC, Recorder, read_log
 from companion.mission.phases import load_mission
 from companion.profiles.app_profile import APP_DIR, load_app_profile
 from companion.profiles.profile import ProfileError
 from companion.runtime.app import AppOptions, run_app
+from companion.runtime.devices import WIND_SEED_OFFSET
 from companion.runtime.profile_checks import check_app_profile
+from companion.sim.disturbance import Wind
 from companion.study.builders import build_vehicle_controller
 from companion.study.flight_metrics import FlightMetrics, flight_metrics
 
@@ -73,18 +76,102 @@ def test_no_limit_cycle_across_attitude_time_constants(tmp_path: Path, profile: 
     assert m.pitch_rms_deg <= 3.0
 
 
-# Known failures (issue 11), measured on the hover mission with 3 m/s wind and 1 m/s gusts:
-# ArduCopter model hold 109 mm (within 150) but the hold's pitch setpoint 5.7 deg peak to
-# peak (limit 4); PX4 model diverged at ~25 s (pitch 62 deg, geofence) once the stowed arm
-# is held in the body frame (its 0.18 kg m^2 adds to the body's 0.032 in pitch), and
-# 7.6 deg peak to peak with the level-frame hold. strict: the marker goes when they fly.
+# In wind the hold's pitch setpoint must move: it balances the gusts' drag. The calm-air
+# rule (< 4 deg peak to peak) is applied to what is left once that need is taken out.
+# 3 m/s of mean wind with 1 m/s RMS gusts along x: the drag k |w| w (k = 0.06 N s^2/m^2,
+# companion.sim.disturbance Eq. W1) swings by 2 k 3 m/s x 1 m/s = 0.36 N per m/s of gust,
+# on a 2.32 kg vehicle (22.8 N weight) ~0.9 deg of tilt per m/s; over a 10 s hold the
+# gusts span ~3.5 m/s and the tilt that balances them 3.2-3.6 deg peak to peak, most of
+# the calm-air limit by themselves. The wind's own pitch need, -atan(F_x / (m g)) at the
+# vehicle at rest, is computed from the flight's wind model (same seed); the part of the
+# hold's pitch setpoint that no linear (causal, <= 1 s) response to it explains must stay
+# within the calm-air 4 deg peak to peak (_own_pitch_sp_p2p_deg); and the tilt setpoint
+# never reaches its limit (where issue 11's limit cycles lived).
+#
+# sim.yaml's wall (x = 1.748 m, the paper mission's) stands 0.25 m ahead of the hover
+# mission's hold point, and the stowed tool hangs 0.9 m below the body: leaning into the
+# wind with the hold swinging +-0.2 m, the PX4 model's tool touched it at 24.1 s
+# (body x = 1.67 m) and the contact's moment (10 kN/m at 0.9 m below the body, beyond the
+# autopilot's 6 N m) pitched the vehicle to 50 deg and out of the geofence: that was the
+# "divergence in wind". The hover mission has no contact; the wind flights move the wall
+# out of reach.
+WIND = ["plant.wind_m_s=[3.0, 0.0, 0.0]", "plant.turbulence_m_s=1.0", "sim.wall_x_m=10.0"]
+
+
+def _hold_pitch_sp(log_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Times [s] and pitch setpoints [rad] of the hold (the goto phase once its setpoint
+    is constant, as companion.study.flight_metrics defines it)."""
+    log = read_log(log_path)
+    plat, events = log["/platform"], log[EVENTS_TOPIC]
+    t = np.asarray(plat["t_s"], dtype=float)
+    sp = np.column_stack([np.asarray(plat[k], dtype=float) for k in ("x_sp", "y_sp", "z_sp")])
+    marks = list(zip(events["t_s"], events["text"], strict=True))
+    starts = [float(a) for a, b in marks if str(b).endswith("goto started")]
+    ends = [float(a) for a, b in marks if str(b).endswith("goto done")]
+    in_goto = (t >= starts[0]) & (t < ends[0])
+    held = in_goto & np.all(np.abs(sp - sp[in_goto][-1]) < 1e-9, axis=1)
+    return t[held], np.asarray(plat["pitch_sp"], dtype=float)[held]
+
+
+def _wind_pitch_need(profile_name: str, overrides: list[str], t: np.ndarray) -> np.ndarray:
+    """Pitch [rad] that balances the wind's drag on the vehicle at rest at times ``t``:
+    -atan(F_x / (m g)) with F from the flight's own wind model (Eq. W1, same seed)."""
+    profile = load_app_profile(APP_DIR / profile_name, overrides)
+    p = profile.plant
+    assert profile.sim is not None
+    wind = Wind(p.wind_m_s, p.turbulence_m_s, correlation_time_s=p.turbulence_time_s,
+                drag_coefficient_n_s2_m2=p.wind_drag_n_s2_m2, seed=profile.sim.seed + WIND_SEED_OFFSET)
+    weight = profile.vehicle.platform.mass_kg * 9.81
+    return np.array([-math.atan(float(wind.force(ti, (0.0, 0.0, 0.0))[0]) / weight) for ti in t])
+
+
+def _own_pitch_sp_p2p_deg(profile_name: str, overrides: list[str], log_path: Path) -> tuple[float, float]:
+    """(peak to peak of the wind's pitch need, of the hold's pitch setpoint less the part
+    a linear response to that need explains) [deg] over the hold. The response: least
+    squares of the setpoint on the need delayed 0, 0.1, ..., 1.0 s plus a constant (a
+    causal FIR filter, the closed loop's gust response); a limit cycle is not a linear
+    response to the gusts and stays in the remainder (a 5 deg peak-to-peak 0.7 Hz sine
+    added to these flights' setpoints left 6.7-8.6 deg)."""
+    t, pitch_sp = _hold_pitch_sp(log_path)
+    need = [_wind_pitch_need(profile_name, overrides, t - 0.1 * k) for k in range(11)]
+    basis = np.column_stack([*need, np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(basis, pitch_sp, rcond=None)
+    return math.degrees(float(np.ptp(need[0]))), math.degrees(float(np.ptp(pitch_sp - basis @ coef)))
+
+
+def _fly_in_wind(tmp_path: Path, profile: str, seed: int) -> None:
+    overrides = [*WIND, f"sim.seed={seed}"]
+    summary, m = _fly(tmp_path, profile, overrides)
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    assert m.hold_duration_s >= 9.5
+    assert m.hold_rms_m <= 0.15
+    assert m.max_tilt_deg <= 12.0
+    assert m.touchdown_m_s <= 1.0
+    assert m.landed_distance_m <= 0.2
+    assert m.tilt_saturated_fraction == 0.0
+    need_p2p, own_p2p = _own_pitch_sp_p2p_deg(profile, overrides, tmp_path / "flight.mcap")
+    assert need_p2p > 1.0  # the gusts are there (1.9-3.6 deg over seeds 1-3)
+    assert own_p2p < 4.0
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="in wind the hold's pitch setpoint exceeds 4 deg p-p (issue 11)")
-@pytest.mark.parametrize("profile", ["sim-ardupilot.yaml", "sim-px4.yaml"])
-def test_hover_in_wind_and_gusts(tmp_path: Path, profile: str) -> None:
-    """3 m/s of mean wind and 1 m/s RMS of gusts: hold RMS within 0.15 m."""
-    summary, m = _fly(tmp_path, profile, ["plant.wind_m_s=[3.0, 0.0, 0.0]", "plant.turbulence_m_s=1.0"])
-    _assert_clean(summary, m, hold_rms_m=0.15)
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_ardupilot_model_hovers_in_wind_and_gusts(tmp_path: Path, seed: int) -> None:
+    """3 m/s of mean wind and 1 m/s RMS of gusts: hold RMS within 0.15 m, the clean
+    flight's figures, no limit cycle (the pitch setpoint's own motion as in calm air)."""
+    _fly_in_wind(tmp_path, "sim-ardupilot.yaml", seed)
+
+
+# PX4 model, seed 1 (with the wall out of reach and the wider boundary layer): completes,
+# hold RMS 0.065 m, max tilt 7.4 deg, touchdown 0.69 m/s, landed 0.009 m, tilt never at
+# its limit, but the pitch setpoint's own part 4.6 deg peak to peak (gust need 3.2 deg,
+# whole setpoint 7.7 deg); with the boundary layer at 0.1 m/s 4.0 deg, at the former
+# 0.02 m/s 3.3 deg but hold RMS 0.150 m and landed 0.197 m. Seed 2 passes (3.4 deg).
+# strict: the marker goes when it flies.
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="PX4 model in wind: pitch setpoint own motion 4.6 deg p-p (issue 11)")
+def test_px4_model_hovers_in_wind_and_gusts(tmp_path: Path) -> None:
+    _fly_in_wind(tmp_path, "sim-px4.yaml", 1)
 
 
 def test_free_flight_gains_are_refused_behind_a_slow_attitude_loop(tmp_path: Path) -> None:

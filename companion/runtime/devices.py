@@ -35,6 +35,8 @@ if TYPE_CHECKING:
     from companion.sim.world import SimWorld
 
 _VIRTUAL_CHANNELS = itertools.count()
+# the simulated wind's seed is the profile's sim.seed plus this (its gusts independent of the sensors')
+WIND_SEED_OFFSET = 7919
 
 
 @dataclass
@@ -98,7 +100,7 @@ def build_world(profile: AppProfile) -> SimWorld:
     wind = None
     if any(p.wind_m_s) or p.turbulence_m_s > 0.0:
         wind = Wind(p.wind_m_s, p.turbulence_m_s, correlation_time_s=p.turbulence_time_s,
-                    drag_coefficient_n_s2_m2=p.wind_drag_n_s2_m2, seed=profile.sim.seed + 7919)
+                    drag_coefficient_n_s2_m2=p.wind_drag_n_s2_m2, seed=profile.sim.seed + WIND_SEED_OFFSET)
     return SimWorld(
         quad=quad,
         arm=arm,
