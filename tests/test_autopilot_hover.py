@@ -113,30 +113,52 @@ def _hold_pitch_sp(log_path: Path) -> tuple[np.ndarray, np.ndarray]:
     return t[held], np.asarray(plat["pitch_sp"], dtype=float)[held]
 
 
-def _wind_pitch_need(profile_name: str, overrides: list[str], t: np.ndarray) -> np.ndarray:
-    """Pitch [rad] that balances the wind's drag on the vehicle at rest at times ``t``:
-    -atan(F_x / (m g)) with F from the flight's own wind model (Eq. W1, same seed)."""
+def _wind(profile_name: str, overrides: list[str]) -> tuple[Wind, float]:
+    """The flight's wind model (same parameters and seed as companion.runtime.devices) and
+    the vehicle's weight [N]."""
     profile = load_app_profile(APP_DIR / profile_name, overrides)
     p = profile.plant
     assert profile.sim is not None
     wind = Wind(p.wind_m_s, p.turbulence_m_s, correlation_time_s=p.turbulence_time_s,
                 drag_coefficient_n_s2_m2=p.wind_drag_n_s2_m2, seed=profile.sim.seed + WIND_SEED_OFFSET)
-    weight = profile.vehicle.platform.mass_kg * 9.81
-    return np.array([-math.atan(float(wind.force(ti, (0.0, 0.0, 0.0))[0]) / weight) for ti in t])
+    return wind, profile.vehicle.platform.mass_kg * 9.81
 
 
-def _own_pitch_sp_p2p_deg(profile_name: str, overrides: list[str], log_path: Path) -> tuple[float, float]:
-    """(peak to peak of the wind's pitch need, of the hold's pitch setpoint less the part
-    a linear response to that need explains) [deg] over the hold. The response: least
-    squares of the setpoint on the need delayed 0, 0.1, ..., 1.0 s plus a constant (a
-    causal FIR filter, the closed loop's gust response); a limit cycle is not a linear
-    response to the gusts and stays in the remainder (a 5 deg peak-to-peak 0.7 Hz sine
-    added to these flights' setpoints left 6.7-8.6 deg)."""
-    t, pitch_sp = _hold_pitch_sp(log_path)
-    need = [_wind_pitch_need(profile_name, overrides, t - 0.1 * k) for k in range(11)]
+def _pitch_need(wind: Wind, weight_n: float, t: np.ndarray) -> np.ndarray:
+    """Pitch [rad] that balances the wind's drag on the vehicle at rest at times ``t`` [s]:
+    -atan(F_x / (m g)) (F: Eq. W1 of companion.sim.disturbance)."""
+    return np.array([-math.atan(float(wind.force(ti, (0.0, 0.0, 0.0))[0]) / weight_n) for ti in t])
+
+
+def _own_p2p_deg(t: np.ndarray, pitch_sp: np.ndarray, wind: Wind, weight_n: float) -> tuple[float, float]:
+    """(peak to peak of the wind's pitch need, of the pitch setpoint less the part a linear
+    response to that need explains) [deg]. The response: least squares of the setpoint on
+    the need delayed 0, 0.1, ..., 1.0 s plus a constant (a causal FIR filter, the closed
+    loop's gust response); a limit cycle is not a linear response to the gusts and stays in
+    the remainder (test_the_wind_criterion_catches_a_limit_cycle)."""
+    need = [_pitch_need(wind, weight_n, t - 0.1 * k) for k in range(11)]
     basis = np.column_stack([*need, np.ones_like(t)])
     coef, *_ = np.linalg.lstsq(basis, pitch_sp, rcond=None)
     return math.degrees(float(np.ptp(need[0]))), math.degrees(float(np.ptp(pitch_sp - basis @ coef)))
+
+
+def _own_pitch_sp_p2p_deg(profile_name: str, overrides: list[str], log_path: Path) -> tuple[float, float]:
+    """_own_p2p_deg of the hold's pitch setpoint in the flight log at ``log_path``."""
+    t, pitch_sp = _hold_pitch_sp(log_path)
+    return _own_p2p_deg(t, pitch_sp, *_wind(profile_name, overrides))
+
+
+def test_the_wind_criterion_catches_a_limit_cycle() -> None:
+    """A setpoint that is a delayed, amplified response to the gusts' need passes; the same
+    with a 5 deg peak-to-peak 0.7 Hz oscillation added (as on flights: 6.7-8.6 deg) fails."""
+    wind, weight = _wind("sim-ardupilot.yaml", [*WIND, "sim.seed=1"])
+    t = np.arange(20.0, 30.0, 0.02)
+    response = 1.5 * _pitch_need(wind, weight, t - 0.3) + 0.01
+    need_p2p, own = _own_p2p_deg(t, response, wind, weight)
+    assert need_p2p > 1.0
+    assert own < 0.5
+    cycle = response + math.radians(2.5) * np.sin(2.0 * math.pi * 0.7 * t)
+    assert _own_p2p_deg(t, cycle, wind, weight)[1] > 4.0
 
 
 def _fly_in_wind(tmp_path: Path, profile: str, seed: int) -> None:
