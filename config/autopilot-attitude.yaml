@@ -14,19 +14,18 @@
 # the declared estimation.autopilot_attitude_tc_s.
 #
 # The reaching law's robust term D sat(s / phi) gives 1.25 /s of kappa's 2.5 at zero error
-# (D / phi), but only while |s| < phi: with phi = 0.02 m/s (D 0.025 m/s^2) a 5 cm error
-# already saturated it and the effective stiffness lambda kappa fell from 6.25 to 1.9 /s^2
-# (1.3 at 10 cm). In 3 m/s of wind with 1 m/s gusts (the drag swings 0.36 N per m/s of
-# gust, 0.16 m/s^2) the hold then swung +-0.2 m: RMS 0.150 m (PX4 model) and 0.109 m
-# (ArduCopter model), landed 0.197 / 0.200 m from home (hover mission, seed 1). Here
-# D = 0.25 m/s^2 (above the gust's 0.16 m/s^2, as sliding-mode robustness asks of D) and
-# phi = 0.2 m/s: the same D / phi, so the same slopes and Routh margins at zero error,
-# with the linear range ten times wider (2.9 /s^2 at 10 cm). In that wind: hold RMS 0.065
-# / 0.061 m, landed 0.009 / 0.022 m (tests/test_autopilot_hover.py).
+# (D / phi), but only while |s| < phi = 0.02 m/s: at 5 cm of error the effective stiffness
+# lambda kappa is 1.9 /s^2, not 6.25 (1.3 at 10 cm), and in 3 m/s of wind with 1 m/s gusts
+# the hold swings +-0.2 m (hover mission, seed 1: RMS 0.150 m PX4 model, 0.109 m ArduCopter
+# model). Tried: D = 0.25 m/s^2 over phi = 0.2 m/s (same slopes and Routh margins at zero
+# error, linear ten times wider): in that wind hold RMS 0.065 / 0.061 m, landed 0.009 /
+# 0.022 m, but in calm air behind ATC_INPUT_TC 0.3 s the hold's pitch setpoint went from
+# 2.2 to 5.3 deg peak to peak (hold 11 -> 19 mm): the saturating term is what bounds the
+# slow-attitude case's oscillation, so it stays.
 platform:
   x: &xy_autopilot
     surface: {alpha1: 1.3125, beta1: 0.0625, mu1: 3, nu1: 5, eps: 0.001}
-    reaching: {alpha2: 0.3125, beta2: 0.0625, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.25, boundary_layer: 0.2}
+    reaching: {alpha2: 0.3125, beta2: 0.0625, mu2: 0.6, nu2: 1.6667, eps: 0.05, robust: 0.025, boundary_layer: 0.02}
   y: *xy_autopilot
   # rbfnn: the x/y/z residual network learns at a fifth of the free-flight rate. At the
   # full rate (5) its learnt acceleration chases the attitude lag and the hold grows into
