@@ -182,9 +182,11 @@ def _fly_in_wind(tmp_path: Path, profile: str, seed: int) -> None:
 # tilt never at its limit, but landed 0.2003 m from home (limit 0.2); PX4 model hold RMS
 # 0.150 m (limit 0.15), own part 3.3 deg p-p (whole 7.2, need 3.6), landed 0.197 m. Both
 # from the x/y loop's weak stiffness at 5-20 cm of error (config/autopilot-attitude.yaml:
-# the wider boundary layer that fixes them breaks the calm 0.3 s case). Other seeds, PX4
-# model: seed 2 hold 0.057 m, own 2.2 deg, landed 0.022 m (passes); seed 3 with the wider
-# boundary layer own 4.2 deg. strict: the marker goes when they fly.
+# the wider boundary layer that fixes them breaks the calm 0.3 s case). Other seeds:
+# seed 2 passes on both (ArduCopter hold 0.055 m, own 2.0 deg, landed 0.011 m; PX4 0.057 m,
+# 2.2 deg, 0.022 m); seed 3 (the strongest gusts, need 4.9 deg) fails on ArduCopter (hold
+# 0.186 m, own 4.6 deg) and on PX4 with the wider boundary layer (own 4.2 deg; the current
+# gains not flown). strict: the marker goes when they fly.
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="in wind: landed 0.2003 m (ArduCopter), hold 0.150 m (PX4) (issue 11)")
 @pytest.mark.parametrize("profile", ["sim-ardupilot.yaml", "sim-px4.yaml"])
