@@ -185,8 +185,8 @@ def _fly_in_wind(tmp_path: Path, profile: str, seed: int) -> None:
 # the wider boundary layer that fixes them breaks the calm 0.3 s case). Other seeds:
 # seed 2 passes on both (ArduCopter hold 0.055 m, own 2.0 deg, landed 0.011 m; PX4 0.057 m,
 # 2.2 deg, 0.022 m); seed 3 (the strongest gusts, need 4.9 deg) fails on ArduCopter (hold
-# 0.186 m, own 4.6 deg) and on PX4 with the wider boundary layer (own 4.2 deg; the current
-# gains not flown). strict: the marker goes when they fly.
+# 0.186 m, own 4.6 deg) and on PX4 (hold 0.188 m, own 5.4 deg). strict: the marker goes
+# when they fly.
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="in wind: landed 0.2003 m (ArduCopter), hold 0.150 m (PX4) (issue 11)")
 @pytest.mark.parametrize("profile", ["sim-ardupilot.yaml", "sim-px4.yaml"])
