@@ -12,6 +12,16 @@
 # gain margin 2.7 at tc = 0.3 s, 16 at 0.05 s; 1 cm of error asks for 0.06 m/s^2
 # (0.4 deg). The profile check (app_profile) refuses x/y gains with a margin below 2 for
 # the declared estimation.autopilot_attitude_tc_s.
+#
+# The reaching law's robust term D sat(s / phi) gives 1.25 /s of kappa's 2.5 at zero error
+# (D / phi), but only while |s| < phi = 0.02 m/s: at 5 cm of error the effective stiffness
+# lambda kappa is 1.9 /s^2, not 6.25 (1.3 at 10 cm), and in 3 m/s of wind with 1 m/s gusts
+# the hold swings +-0.2 m (hover mission, seed 1: RMS 0.150 m PX4 model, 0.109 m ArduCopter
+# model). Tried: D = 0.25 m/s^2 over phi = 0.2 m/s (same slopes and Routh margins at zero
+# error, linear ten times wider): in that wind hold RMS 0.065 / 0.061 m, landed 0.009 /
+# 0.022 m, but in calm air behind ATC_INPUT_TC 0.3 s the hold's pitch setpoint went from
+# 2.2 to 5.3 deg peak to peak (hold 11 -> 19 mm): the saturating term is what bounds the
+# slow-attitude case's oscillation, so it stays.
 platform:
   x: &xy_autopilot
     surface: {alpha1: 1.3125, beta1: 0.0625, mu1: 3, nu1: 5, eps: 0.001}
