@@ -136,7 +136,10 @@ def _own_p2p_deg(t: np.ndarray, pitch_sp: np.ndarray, wind: Wind, weight_n: floa
     the need delayed 0, 0.1, ..., 1.0 s plus a constant (a causal FIR filter, the closed
     loop's gust response); a limit cycle is not a linear response to the gusts and stays in
     the remainder (test_the_wind_criterion_catches_a_limit_cycle)."""
-    need = [_pitch_need(wind, weight_n, t - 0.1 * k) for k in range(11)]
+    # the delayed copies share most of their times: each distinct time (to 1 ns) computed once
+    times = np.round(np.concatenate([t - 0.1 * k for k in range(11)]), 9)
+    distinct, where = np.unique(times, return_inverse=True)
+    need = list(_pitch_need(wind, weight_n, distinct)[where].reshape(11, len(t)))
     basis = np.column_stack([*need, np.ones_like(t)])
     coef, *_ = np.linalg.lstsq(basis, pitch_sp, rcond=None)
     return math.degrees(float(np.ptp(need[0]))), math.degrees(float(np.ptp(pitch_sp - basis @ coef)))

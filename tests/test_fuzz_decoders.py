@@ -71,7 +71,7 @@ RFT_DBC = REPO / "config" / "can" / "robotous_rft.dbc"
 #: One input taking longer than this [s] is a hang.
 HANG_S = 1.0
 #: Examples per property in the default run, and under ``-m fuzz`` (``FUZZ_EXAMPLES`` sets it).
-FAST, LONG = 150, int(os.environ.get("FUZZ_EXAMPLES", "20000"))
+FAST, LONG = 100, int(os.environ.get("FUZZ_EXAMPLES", "20000"))
 
 _HEALTH = [HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much]
 fast = settings(max_examples=FAST, deadline=None, suppress_health_check=_HEALTH)

@@ -233,8 +233,8 @@ class ArmLoop:
         # (the autopilot's attitude loop gets no torque from us): the joint-space moves and
         # holds are then of a free base too. With the full arm inertia the stowed hold's
         # joint torques buzzed at their +-18 N m limits at ~200 Hz (PX4 and ArduCopter
-        # models, calm air and wind alike), and in 3 m/s wind with 1 m/s gusts the PX4
-        # model's pitch ran away at ~24 s (62 deg, geofence).
+        # models, calm air and wind alike; PX4 model hold in wind: joint-1 torque RMS 7.9 ->
+        # 0.05 N m).
         attitude_mode = vc.platform.mode is OutputMode.ATTITUDE
         free_base = not on_ground and (not sp.platform_active
                                        or (attitude_mode and sp.arm_mode is ArmMode.JOINT))
