@@ -25,7 +25,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from companion.control.platform_controller import OutputMode
 from companion.control.state_predictor import SampleAge
 from companion.control.trajectory import QuinticSegment, ViaSegment
 from companion.control.vehicle_controller import Pose, VehicleController
@@ -229,15 +228,7 @@ class ArmLoop:
         # and the arm, holding link 1 level against it, buzzed at 250 Hz on the ground. From
         # the take-off the body is free at once (it lifts in the phase's first 0.1 s).
         on_ground = sp.phase in GROUND_PHASES or not inputs.status.armed
-        # In attitude output mode nothing cancels joint 1's reaction at the arm's rate either
-        # (the autopilot's attitude loop gets no torque from us): the joint-space moves and
-        # holds are then of a free base too. With the full arm inertia the stowed hold's
-        # joint torques buzzed at their +-18 N m limits at ~200 Hz (PX4 and ArduCopter
-        # models, calm air and wind alike; PX4 model hold in wind: joint-1 torque RMS 7.9 ->
-        # 0.05 N m).
-        attitude_mode = vc.platform.mode is OutputMode.ATTITUDE
-        free_base = not on_ground and (not sp.platform_active
-                                       or (attitude_mode and sp.arm_mode is ArmMode.JOINT))
+        free_base = not sp.platform_active and not on_ground
         arm_pose = _on_the_body(pose) if on_ground or not sp.platform_active else pose
         q, qd = vc.predict_joints(period, arm_pose, q, qd, force, free_base)  # across the servos' delay
         q_level, _ = vc.level_joints(arm_pose, q, qd)
