@@ -180,7 +180,8 @@ def _fly_in_wind(tmp_path: Path, profile: str, seed: int) -> None:
 
 
 # Known failures (issue 11), hover mission, seed 1, the wall out of reach, the arm's
-# free-base hold in attitude mode: ArduCopter model hold RMS 0.109 m, max tilt 7.0 deg,
+# free-base hold in attitude mode (reverted since: it broke the --wire contact):
+# ArduCopter model hold RMS 0.109 m, max tilt 7.0 deg,
 # touchdown 0.48 m/s, the pitch setpoint's own part 2.8 deg p-p (whole 5.7, gust need 3.2),
 # tilt never at its limit, but landed 0.2003 m from home (limit 0.2); PX4 model hold RMS
 # 0.150 m (limit 0.15), own part 3.3 deg p-p (whole 7.2, need 3.6), landed 0.197 m. Both
