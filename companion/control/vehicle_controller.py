@@ -175,7 +175,6 @@ class VehicleController:
         self.wall_tracker = wall_tracker
         self.contact_velocity_bandwidth_hz = contact_velocity_bandwidth_hz
         self._contact_p: float | None = None  # the complementary filter's penetration [m] (None: off)
-        self.contact_velocity_correction_m_s = 0.0
         self._touch_speed: float | None = None  # the tool's speed towards the wall before the touch [m/s]
         self._touch_force: float | None = None  # the first force sample of the touch [N]
         self.touch_stiffness_n_m: float | None = None  # the wall's stiffness as the touch showed it
@@ -443,6 +442,10 @@ class VehicleController:
         if f_c <= 0.0:
             return 0.0
         k_wall = stiffness_n_m or self.wall_stiffness_n_m
+        low, high = self.TOUCH_STIFFNESS_RATIO
+        k_touch = self.touch_stiffness_n_m
+        if k_touch is not None and not k_wall * low <= k_touch <= k_wall * high:
+            return 0.0  # the touch showed another wall: no fusion for this contact
         jx = self.arm.kinematics.jacobian(q_level)[0]
         v_kin = base_vx_m_s + jx[0] * qd_level[0] + jx[1] * qd_level[1] + jx[2] * qd_level[2]
         if self.touch_stiffness_n_m is None:
@@ -457,11 +460,9 @@ class VehicleController:
             v0 = self._touch_speed if self._touch_speed is not None else 0.0
             k_touch = (force_n - self._touch_force) / (dt * v0) if v0 >= self.TOUCH_MIN_SPEED_M_S else 0.0
             self.touch_stiffness_n_m = k_touch
-        low, high = self.TOUCH_STIFFNESS_RATIO
         if (force_n <= self.contact_wall_min_force_n
                 or not k_wall * low <= self.touch_stiffness_n_m <= k_wall * high):
             self._contact_p = None
-            self.contact_velocity_correction_m_s = 0.0
             return 0.0
         y = force_n / k_wall
         if self._contact_p is None:  # from the first sample on: no correction at the start
@@ -469,8 +470,7 @@ class VehicleController:
         p_pred = self._contact_p + dt * v_kin
         a = 1.0 - math.exp(-2.0 * math.pi * f_c * dt)
         self._contact_p = p_pred + a * (y - p_pred)
-        self.contact_velocity_correction_m_s = a * (y - p_pred) / dt
-        return self.contact_velocity_correction_m_s
+        return a * (y - p_pred) / dt
 
     def _after_arm(self, cmd: ArmCommand, force_n: float, q_level: Triple, ref_tool: Triple) -> None:
         self._acting_arm_torque = self.last_arm_torque  # still acting for one more period (delay 1)
