@@ -189,7 +189,7 @@ def test_the_matrix_reports_a_broken_log(
 def test_a_fault_from_the_command_line_ends_in_the_safe_sequence(tmp_path: Path) -> None:
     out = tmp_path / "flight"
     code = main(["--sim", "--speed", "inf", "--quiet", "--mission", "fault-matrix", "--out", str(out),
-                 "--set", "app.on_stop=hold", "--fault", "servo_over_temperature@goto+0.5,joint=2"])
+                 "--set", "app.on_stop=hold", "--fault", "servo_over_temperature@takeoff+0.5,joint=2"])
     assert code == 1  # the mission did not complete: it was aborted into its safe sequence
     summary = json.loads((out / "summary.json").read_text())
     injected = summary["faults_injected"][0]["text"]
