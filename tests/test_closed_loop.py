@@ -33,7 +33,9 @@ def test_paper_arm_holds_the_force_within_five_thousandths_without_chatter(contr
     assert max(m["torque_step_rms_nm"]["run"]) <= 0.03
 
 
-@pytest.mark.parametrize("controller", ["ngftsmc", "rbfnn"])
+# the adaptive variant in the slow run (3.4 s): the default run keeps the plain law here
+# and the adaptive one in test_rbfnn_adapts_to_an_unmodelled_tool_and_twenty_percent_parameter_error
+@pytest.mark.parametrize("controller", ["ngftsmc", pytest.param("rbfnn", marks=pytest.mark.slow)])
 def test_paper_platform_hovers_within_a_tenth_of_a_millimetre(controller: str) -> None:
     m = metrics("paper-platform", controller)
     assert max(m["position_error_rms_m"].values()) <= 1e-4

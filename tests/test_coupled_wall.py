@@ -120,6 +120,7 @@ def test_gain_handover_has_no_pitch_setpoint_jump() -> None:
 
 
 # ---------------------------------------------------------------- coupled, 10x the assumed wall
+@pytest.mark.slow  # the default run keeps the stiff wall's hold-end hand-over below
 def test_short_coupled_run_on_a_ten_times_stiffer_wall(tmp_path: Path) -> None:
     profile = load_study_profile(str(_short_coupled(tmp_path)), [STIFF_WALL])
     m = run_study(profile, "ngftsmc").metrics

@@ -549,9 +549,10 @@ def test_energy_is_conserved_through_an_undamped_wall_bounce() -> None:
     energy0 = arm.energy()
     kinetic0 = energy0 - potential_energy(arm.params, arm.q)
     worst, peak = 0.0, 0.0
-    for _ in range(10000):
+    for k in range(10000):
         arm.step(1e-4, (0.0, 0.0, 0.0))
-        worst = max(worst, abs(arm.energy() - energy0))
+        if k % 5 == 4:  # every 0.5 ms (the contact lasts 25 ms); energy() costs three steps
+            worst = max(worst, abs(arm.energy() - energy0))
         peak = max(peak, arm.contact_force_n)
     assert peak > 50.0
     # RK4 loses an order at the force kink where contact starts; still tight.
