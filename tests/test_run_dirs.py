@@ -112,9 +112,12 @@ def test_a_flight_gets_its_own_folder_that_no_second_flight_can_take(
     assert first.returncode == 0, stderr[-2000:]
     assert [p.name for p in base.iterdir() if p.name != "latest"] == [out.name]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["aborted_reason"] == "stopped" and summary["log"] == str(out / "flight.mcap")
+    # (once under load, two test runs at once, one of these failed; the message was lost)
+    assert summary["aborted_reason"] == "stopped", (summary["aborted_reason"], summary.get("reactions"))
+    assert summary["log"] == str(out / "flight.mcap"), summary["log"]
     log = read_log(out / "flight.mcap")
-    assert len(log["/arm"]["t_s"]) > 100 and any("stop requested" in t for t in log["/events"]["text"])
+    assert len(log["/arm"]["t_s"]) > 100, len(log["/arm"]["t_s"])
+    assert any("stop requested" in t for t in log["/events"]["text"]), list(log["/events"]["text"])[-20:]
     from mcap.reader import make_reader
 
     with open(out / "flight.mcap", "rb") as f:
