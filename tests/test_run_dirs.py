@@ -81,14 +81,16 @@ def _flying(log: Path) -> bool:
 def test_a_flight_gets_its_own_folder_that_no_second_flight_can_take(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """A flight without --out (real time, another process) gets runs/app/<UTC>/ and `latest`;
-    a second flight given that folder as --out refuses in one line, exit 2; the first,
+    """A flight without --out (another process, paced at real time on the simulated clock:
+    ``--speed 1``, so a loaded machine slows it but cannot abort it with a loop overrun)
+    gets runs/app/<UTC>/ and `latest`; a second flight given that folder as --out refuses
+    in one line, exit 2; the first,
     stopped by SIGTERM, leaves an intact log with real UTC log times (the mission time in
     t_s); then the folder holds a finished flight and is refused too."""
     base = tmp_path / "runs" / "app"
     before_ns = time.time_ns()
     first = subprocess.Popen(
-        [sys.executable, "-m", "companion.cli", "--sim", "--quiet",
+        [sys.executable, "-m", "companion.cli", "--sim", "--speed", "1", "--quiet",
          "--mission", str(REPO / "tests/data/hop.yaml"), "--set", f"app.log_dir={base}",
          "--set", "sensors.enabled=false", "--set", "estimation.enabled=false"],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
