@@ -298,6 +298,12 @@ class VehicleController:
         """Joint angles and rates with link 1 measured from the true vertical [rad, rad/s]."""
         return (q[0] - pose.attitude_rad[1], q[1], q[2]), (qd[0] - pose.euler_rate_rad_s[1], qd[1], qd[2])
 
+    def holds_in_body_frame(self, ref_qd: Triple, ref_qdd: Triple) -> bool:
+        """True when :meth:`arm_joint_step` with this reference rate [rad/s] and
+        acceleration [rad/s^2] measures joint 1 from the body axis (``hold_in_body_frame``
+        and a hold: both zero), not from the true vertical."""
+        return self.hold_in_body_frame and not any(ref_qd) and not any(ref_qdd)
+
     def arm_joint_step(
         self,
         dt: float,
@@ -313,8 +319,9 @@ class VehicleController:
         """Joint-space move or hold of the level-frame joints (free space, Eqs. 42-49 with J = I).
 
         ``free_base``: nothing cancels joint 1's reaction on the body at the arm's rate (the
-        autopilot flies on its own): the law uses the arm's inertia reduced by the body's
-        pitch inertia; with the full one the sampled loop's gain on joint 1 is ~5x the design
+        autopilot flies on its own, or its attitude loop holds the body while joint 1 is
+        held from the body axis: ``ArmLoop._attitude_body_hold``): the law uses the arm's
+        inertia reduced by the body's pitch inertia; with the full one the sampled loop's gain on joint 1 is ~5x the design
         (body 0.032 kg m^2 against ~0.13 of the stretched arm) and the torques limit-cycle.
 
         With ``hold_in_body_frame``, a hold (``ref_qd = ref_qdd = 0``) is of the body-frame
@@ -329,7 +336,7 @@ class VehicleController:
         0.67 Hz. Along the thrust axis, the apparent vertical while tilting to accelerate,
         the hold needs no torque for it."""
         self.in_contact = False
-        if self.hold_in_body_frame and not any(ref_qd) and not any(ref_qdd):
+        if self.holds_in_body_frame(ref_qd, ref_qdd):
             ql, qdl = q, qd
         else:
             ql, qdl = self.level_joints(pose, q, qd)

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from companion.control.platform_controller import OutputMode
 from companion.control.state_predictor import SampleAge
 from companion.control.trajectory import QuinticSegment, ViaSegment
 from companion.control.vehicle_controller import Pose, VehicleController
@@ -228,7 +229,7 @@ class ArmLoop:
         # and the arm, holding link 1 level against it, buzzed at 250 Hz on the ground. From
         # the take-off the body is free at once (it lifts in the phase's first 0.1 s).
         on_ground = sp.phase in GROUND_PHASES or not inputs.status.armed
-        free_base = not sp.platform_active and not on_ground
+        free_base = not on_ground and (not sp.platform_active or self._attitude_body_hold(t))
         arm_pose = _on_the_body(pose) if on_ground or not sp.platform_active else pose
         q, qd = vc.predict_joints(period, arm_pose, q, qd, force, free_base)  # across the servos' delay
         q_level, _ = vc.level_joints(arm_pose, q, qd)
@@ -276,6 +277,30 @@ class ArmLoop:
             force,
             force_sp,
         )
+
+    def _attitude_body_hold(self, t: float) -> bool:
+        """A joint hold measured from the body axis (``arm.hold_frame: body``) while the
+        autopilot's attitude loop flies the body (``attitude`` output mode).
+
+        Joint 1 measured from the body sees the reduced inertia ``B_00 I_b / (B_00 + I_b)``
+        wherever nothing holds the body's pitch at the arm's rate: the body turns back under
+        each joint-1 torque. Our rotor torques cancel that reaction only in
+        ``thrust_torque`` mode; the autopilot's attitude loop (PX4 MC_PITCH_P 4, ArduCopter
+        ATC_ANG_PIT_P 4.5: a few rad/s) does not. With the full arm inertia the law's
+        sampled gain on joint 1 was 5.2x its design (stowed: B_00 0.134 kg m^2, body
+        I_b 0.032, reduced 0.026), ``(lambda + kappa) T`` 2.07 against the bound 2 (below
+        it with the servos' period of delay): joint 1 buzzed at ~190 Hz at its 18 N m
+        limit from the take-off to the landing (PX4 and ArduCopter models). A hold measured
+        from the true vertical (``hold_frame: level``, as in the approach's moves) sees
+        the full inertia and stays as it is."""
+        vc = self.control
+        sp = self.runner.setpoints
+        if sp.arm_mode is not ArmMode.JOINT or vc.platform.mode is not OutputMode.ATTITUDE:
+            return False
+        if sp.arm_path is None:  # held where it is (_arm_law's hold): a hold
+            return vc.hold_in_body_frame
+        _, v, a = sp.arm_path.sample(t)
+        return vc.holds_in_body_frame((v[0], v[1], v[2]), (a[0], a[1], a[2]))
 
     def _arm_law(self, t: float, dt: float, pose: Pose, q: Triple, qd: Triple, q_level: Triple,
                  force: float, free_base: bool) -> Triple:
