@@ -308,3 +308,33 @@ def test_a_body_frame_hold_puts_no_tilt_torque_on_the_body() -> None:
     assert body == pytest.approx(0.0, abs=1e-9)
     assert load_app_profile(APP_DIR / "sim-wire.yaml").arm.hold_frame == "level"  # others unchanged
     assert load_app_profile(APP_DIR / "sim-px4.yaml").arm.hold_frame == "body"
+
+
+def test_the_stowed_arm_holds_quietly_behind_the_autopilot(tmp_path: Path) -> None:
+    """Take off to 0.3 m and land against the PX4 model (attitude mode, the stowed arm held
+    along the body axis): every flying phase's joint torques change by < 0.5 N m RMS per
+    1 kHz step and none reaches the servos' 18 N m. With the full arm inertia in that hold
+    (main before issue 11's fix) joint 1 buzzed at ~190 Hz at its limit from the take-off
+    on: step RMS 7.4 N m in the take-off (ArmLoop._attitude_body_hold)."""
+    profile = load_app_profile(APP_DIR / "sim-px4.yaml", ["sim.wall_x_m=10.0"])
+    hover = load_mission("hover")
+    phases = [p if p.type != "takeoff" else p.model_copy(update={"altitude_m": 0.3})
+              for p in hover.phases if p.type in ("preflight", "arm", "takeoff", "land")]
+    options = AppOptions(speed=float("inf"), out_dir=tmp_path, status=False)
+    summary = run_app(profile, hover.model_copy(update={"phases": phases}), options)
+    assert summary["mission_complete"] is True, summary["aborted_reason"]
+    log = read_log(tmp_path / "flight.mcap")
+    arm = log["/arm"]
+    t = np.asarray(arm["t_s"])
+    events = log[EVENTS_TOPIC]
+    starts = {text.split(": ")[1].split()[0]: float(ts) for ts, kind, text
+              in zip(events["t_s"], events["kind"], events["text"], strict=True)
+              if kind == "phase" and text.endswith("started")}
+    assert {"takeoff", "land"} <= starts.keys()
+    for name, t0, t1 in (("takeoff", starts["takeoff"], starts["land"]), ("land", starts["land"], t[-1])):
+        flying = (t >= t0) & (t < t1)
+        assert flying.sum() > 1000, name  # over a second of arm ticks
+        for j in (1, 2, 3):
+            tau = np.asarray(arm[f"tau{j}"])[flying]
+            assert np.sqrt(np.mean(np.diff(tau) ** 2)) < 0.5, (name, j)
+            assert np.abs(tau).max() < 18.0 * 0.999, (name, j)
