@@ -40,5 +40,9 @@ platform:
 # limit-cycled at 0.5-0.7 Hz. Hover mission, hold RMS / pitch setpoint peak to peak: ArduCopter
 # model 22.5 mm / 5.1 deg with the level hold, 5.6 mm / 2.0 deg with this; PX4 model 37 mm /
 # 6.8 deg, 8.9 mm / 2.2 deg (y, where the planar arm has no joint, held ~2 mm throughout).
+# Measured from the body, joint 1 sees the arm's inertia reduced by the body's (nothing holds
+# the body's pitch at the arm's rate in attitude mode): the law uses that one in this hold
+# (companion.runtime.arm_loop ArmLoop._attitude_body_hold); with the full one joint 1 buzzed
+# at ~190 Hz at its 18 N m limit throughout the flight (issue 11).
 arm:
   hold_frame: body
