@@ -321,8 +321,9 @@ class VehicleController:
         ``free_base``: nothing cancels joint 1's reaction on the body at the arm's rate (the
         autopilot flies on its own, or its attitude loop holds the body while joint 1 is
         held from the body axis: ``ArmLoop._attitude_body_hold``): the law uses the arm's
-        inertia reduced by the body's pitch inertia; with the full one the sampled loop's gain on joint 1 is ~5x the design
-        (body 0.032 kg m^2 against ~0.13 of the stretched arm) and the torques limit-cycle.
+        inertia reduced by the body's pitch inertia; with the full one the sampled loop's
+        gain on joint 1 is ~5x the design (body 0.032 kg m^2 against ~0.13 of the
+        stretched arm) and the torques limit-cycle.
 
         With ``hold_in_body_frame``, a hold (``ref_qd = ref_qdd = 0``) is of the body-frame
         joints: the law then takes the thrust axis for the vertical. Why: the vehicle
