@@ -52,6 +52,8 @@ from companion.safety.torque_guard import TorqueGuard
 GROUND_PHASES = frozenset({"idle", "preflight", "arm"})
 
 Triple = tuple[float, float, float]
+#: a joint path sampled at one time: position [rad], rate [rad/s], acceleration [rad/s^2]
+JointReference = tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
 
 
 @dataclass
@@ -229,7 +231,9 @@ class ArmLoop:
         # and the arm, holding link 1 level against it, buzzed at 250 Hz on the ground. From
         # the take-off the body is free at once (it lifts in the phase's first 0.1 s).
         on_ground = sp.phase in GROUND_PHASES or not inputs.status.armed
-        free_base = not on_ground and (not sp.platform_active or self._attitude_body_hold(t))
+        # the joint move's reference at t, sampled once for the free-base rule and the law
+        ref = sp.arm_path.sample(t) if sp.arm_mode is ArmMode.JOINT and sp.arm_path is not None else None
+        free_base = not on_ground and (not sp.platform_active or self._attitude_body_hold(ref))
         arm_pose = _on_the_body(pose) if on_ground or not sp.platform_active else pose
         q, qd = vc.predict_joints(period, arm_pose, q, qd, force, free_base)  # across the servos' delay
         q_level, _ = vc.level_joints(arm_pose, q, qd)
@@ -244,10 +248,11 @@ class ArmLoop:
             return
         if sp.arm_mode is ArmMode.JOINT and sp.arm_path is None:  # hold where it is until told
             sp.arm_path = QuinticSegment(t, 0.0, q_level, q_level)
+            ref = sp.arm_path.sample(t)
         joint_torque: Triple = (math.nan, math.nan, math.nan)
         error = ""
         try:
-            joint_torque = self._arm_law(t, dt, arm_pose, q, qd, q_level, force, free_base)
+            joint_torque = self._arm_law(t, dt, arm_pose, q, qd, q_level, force, free_base, ref)
         except (ArithmeticError, ValueError) as err:  # a non-finite torque, a singular Jacobian
             error = f"{type(err).__name__}: {err}"
         if self.controller_nan is not None and self.controller_nan():
@@ -278,7 +283,7 @@ class ArmLoop:
             force_sp,
         )
 
-    def _attitude_body_hold(self, t: float) -> bool:
+    def _attitude_body_hold(self, ref: JointReference | None) -> bool:
         """A joint hold measured from the body axis (``arm.hold_frame: body``) while the
         autopilot's attitude loop flies the body (``attitude`` output mode).
 
@@ -292,24 +297,25 @@ class ArmLoop:
         it with the servos' period of delay): joint 1 buzzed at ~190 Hz at its 18 N m
         limit from the take-off to the landing (PX4 and ArduCopter models). A hold measured
         from the true vertical (``hold_frame: level``, as in the approach's moves) sees
-        the full inertia and stays as it is."""
+        the full inertia and stays as it is. ``ref``: the joint move's reference now (None:
+        no path yet, the arm is held where it is)."""
         vc = self.control
-        sp = self.runner.setpoints
-        if sp.arm_mode is not ArmMode.JOINT or vc.platform.mode is not OutputMode.ATTITUDE:
+        if self.runner.setpoints.arm_mode is not ArmMode.JOINT or vc.platform.mode is not OutputMode.ATTITUDE:
             return False
-        if sp.arm_path is None:  # held where it is (_arm_law's hold): a hold
+        if ref is None:
             return vc.hold_in_body_frame
-        _, v, a = sp.arm_path.sample(t)
+        _, v, a = ref
         return vc.holds_in_body_frame((v[0], v[1], v[2]), (a[0], a[1], a[2]))
 
     def _arm_law(self, t: float, dt: float, pose: Pose, q: Triple, qd: Triple, q_level: Triple,
-                 force: float, free_base: bool) -> Triple:
-        """Joint torques [N m] of the arm law for the current setpoints (joint move or contact)."""
+                 force: float, free_base: bool, ref: JointReference | None) -> Triple:
+        """Joint torques [N m] of the arm law for the current setpoints (joint move to
+        ``ref``, the path's position, rate and acceleration at ``t``; or contact)."""
         vc = self.control
         sp = self.runner.setpoints
         obs = self.runner.obs
-        if sp.arm_mode is ArmMode.JOINT and sp.arm_path is not None:
-            p, v, a = sp.arm_path.sample(t)
+        if sp.arm_mode is ArmMode.JOINT and ref is not None:
+            p, v, a = ref
             cmd = vc.arm_joint_step(
                 dt, pose, q, qd, force, (p[0], p[1], p[2]), (v[0], v[1], v[2]), (a[0], a[1], a[2]),
                 free_base,
