@@ -6,7 +6,10 @@ log with known figures."""
 
 from __future__ import annotations
 
+import asyncio
 import math
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +18,12 @@ import pytest
 from companion.cli import main
 from companion.control.variants import ControllerVariant
 from companion.control.vehicle_controller import Pose
+from companion.drivers.base import FlightMode
 from companion.flightlog.recorder import EVENTS_TOPIC, Recorder, read_log
 from companion.mission.phases import load_mission
 from companion.profiles.app_profile import APP_DIR, load_app_profile
 from companion.profiles.profile import ProfileError
-from companion.runtime.app import AppOptions, run_app
+from companion.runtime.app import App, AppOptions, run_app
 from companion.runtime.devices import WIND_SEED_OFFSET
 from companion.runtime.profile_checks import check_app_profile
 from companion.sim.disturbance import Wind
@@ -339,3 +343,60 @@ def test_the_stowed_arm_holds_quietly_behind_the_autopilot(tmp_path: Path) -> No
             tau = np.asarray(arm[f"tau{j}"])[flying]
             assert np.sqrt(np.mean(np.diff(tau) ** 2)) < 0.5, (name, j)
             assert np.abs(tau).max() < 18.0 * 0.999, (name, j)
+
+
+def _sigterm_in_the_hold(tmp_path: Path, profile_name: str) -> tuple[dict, App, float]:
+    """Fly the hover mission with ``app.on_stop: hold`` and send this process SIGTERM 5 s into
+    the goto (the vehicle at its hold point); returns the summary, the app (its simulated
+    world still in hand) and the simulated time of the signal [s]."""
+    profile = load_app_profile(APP_DIR / profile_name, ["app.on_stop=hold", "sim.wall_x_m=10.0"])
+    app = App(profile, load_mission("hover"), AppOptions(speed=float("inf"), out_dir=tmp_path, status=False))
+    sent: list[float] = []
+
+    def signal_in_the_hold(t: float) -> None:
+        start = app.runner.phase_started_s.get("goto")
+        if not sent and start is not None and t - start >= 5.0:
+            sent.append(t)
+            os.kill(os.getpid(), signal.SIGTERM)  # the app's own handler (as systemd's stop)
+
+    app.after_physics_tick.append(signal_in_the_hold)
+    loop = asyncio.new_event_loop()
+    try:
+        summary = loop.run_until_complete(app.run())
+    finally:
+        loop.close()
+    assert sent, "the goto never lasted 5 s"
+    return summary, app, sent[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile_name", ["sim-ardupilot.yaml", "sim-px4.yaml"])
+def test_sigterm_with_on_stop_hold_leaves_the_autopilot_holding_altitude(
+        tmp_path: Path, profile_name: str) -> None:
+    """Issue 11's safe reaction to a stop: SIGTERM with ``on_stop: hold`` retracts the arm,
+    asks for the autopilot's stick-free hold (ArduCopter BRAKE, PX4 AUTO.LOITER) and exits;
+    the autopilot model then flies on alone. From the signal to 10 s after the app exited,
+    the altitude stays within 0.3 m of the signal's and the vehicle within 0.5 m of where it
+    was (ArduCopter's LOITER with no RC descended at up to 2.5 m/s into the ground)."""
+    summary, app, t_signal = _sigterm_in_the_hold(tmp_path, profile_name)
+    assert summary["aborted_reason"] == "stopped"
+    log = read_log(tmp_path / "flight.mcap")
+    texts = [str(x) for x in log[EVENTS_TOPIC]["text"]]
+    assert "SIGTERM: stopping" in texts and "hold position" in texts
+    truth = log["/sim/truth"]
+    t = np.asarray(truth["t_s"], dtype=float)
+    after = t >= t_signal
+    xyz = np.column_stack([np.asarray(truth[k], dtype=float)[after] for k in ("x", "y", "z")])
+    world = app.devices.world
+    assert world is not None
+    fc = world.flight_controller
+    assert fc.armed and fc.mode.flight_mode is FlightMode.HOLD
+    dt = 1.0 / app.profile.sim.physics_rate_hz  # type: ignore[union-attr]
+    alone = []
+    for _ in range(round(10.0 / dt)):  # the app has exited: the autopilot model alone
+        world.step(dt)
+        alone.append(tuple(float(v) for v in world.plant.position_m))
+    path = np.vstack([xyz, np.asarray(alone)])
+    assert np.abs(path[:, 2] - xyz[0, 2]).max() <= 0.3
+    assert np.linalg.norm(path - xyz[0], axis=1).max() <= 0.5
+    assert fc.armed and fc.mode.flight_mode is FlightMode.HOLD  # still holding, not landed
