@@ -7,6 +7,7 @@ log with known figures."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import os
 import signal
@@ -400,3 +401,40 @@ def test_sigterm_with_on_stop_hold_leaves_the_autopilot_holding_altitude(
     assert np.abs(path[:, 2] - xyz[0, 2]).max() <= 0.3
     assert np.linalg.norm(path - xyz[0], axis=1).max() <= 0.5
     assert fc.armed and fc.mode.flight_mode is FlightMode.HOLD  # still holding, not landed
+
+
+# ArduCopter flies the last attitude setpoint for GUID_TIMEOUT (3 s); PX4 takes its own
+# offboard-loss failsafe after COM_OF_LOSS_T (1 s; no RC: Return), which the companion finds
+# on waking and never countermands.
+STALL_REACTIONS = {"sim-ardupilot.yaml": ["loop_overrun"], "sim-px4.yaml": ["pilot_takeover", "loop_overrun"]}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile_name", list(STALL_REACTIONS))
+@pytest.mark.parametrize("into_goto_s", [0.5, 5.0])  # accelerating towards the goal / holding at it
+def test_a_three_second_stall_of_the_companion_moves_the_vehicle_less_than_1_5_m(
+        tmp_path: Path, profile_name: str, into_goto_s: float) -> None:
+    """Issue 11: the whole companion stopped 3 s (``companion_stall``: no loop, no mission
+    step, no log drain) while the autopilot model flies on. The vehicle moves <= 1.5 m while
+    the companion is frozen; on waking the companion sees the periods it missed (a
+    loop_overrun, not a link loss: every queued sample is there) and hands the platform over;
+    the log holds the stall with no gap in the world's truth."""
+    main_args = ["--sim", "--speed", "inf", "--quiet", "--profile", str(APP_DIR / profile_name),
+                 "--mission", "hover", "--set", "sim.wall_x_m=10.0",
+                 "--fault", f"companion_stall@goto+{into_goto_s}:3", "--out", str(tmp_path / "run")]
+    assert main(main_args) == 1  # the mission did not complete: the safe reaction ended it
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    (stall,) = summary["faults_injected"]
+    t0, t1 = stall["t_s"], stall["t_s"] + 3.0
+    assert [r["fault"] for r in summary["reactions"]] == STALL_REACTIONS[profile_name]
+    assert all(t1 <= r["t_s"] <= t1 + 0.01 for r in summary["reactions"])  # seen on waking
+    assert summary["loops"]["arm"]["overruns"] >= 3000 and summary["loops"]["platform"]["overruns"] >= 750
+    log = read_log(tmp_path / "run" / "flight.mcap")
+    truth = log["/sim/truth"]
+    t = np.asarray(truth["t_s"], dtype=float)
+    during = (t >= t0) & (t <= t1)
+    assert np.diff(t[during]).max() < 0.02  # the world went on, and the log has it
+    xyz = np.column_stack([np.asarray(truth[k], dtype=float)[during] for k in ("x", "y", "z")])
+    assert np.linalg.norm(xyz - xyz[0], axis=1).max() <= 1.5
+    arm_t = np.asarray(log["/arm"]["t_s"], dtype=float)
+    assert not ((arm_t > t0 + 0.002) & (arm_t < t1)).any()  # no arm tick ran inside the stall

@@ -77,7 +77,7 @@ def test_out_of_range_fault_fields_are_refused_naming_the_field(arg: str, fragme
 
 
 def test_every_kind_has_a_model_and_defaults_that_validate() -> None:
-    assert len(FAULT_KINDS) == len(set(FAULT_KINDS)) == 19
+    assert len(FAULT_KINDS) == len(set(FAULT_KINDS)) == 20
     entries = validate_fault_args([f"{kind}@1" for kind in FAULT_KINDS])
     assert [e["kind"] for e in entries] == list(FAULT_KINDS)
 

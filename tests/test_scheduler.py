@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from companion.runtime.scheduler import Scheduler
+from companion.runtime.scheduler import FixedRateLoop, Scheduler, VirtualClock, VirtualScheduler
 
 
 def _run(scheduler: Scheduler, seconds: float) -> None:
@@ -90,3 +90,32 @@ def test_an_exception_in_a_step_stops_the_run_and_is_raised() -> None:
 def test_a_rate_must_be_positive() -> None:
     with pytest.raises(ValueError, match="rate must be > 0"):
         Scheduler().add_loop("x", 0.0, lambda t: None)
+
+
+def test_a_stalled_step_makes_simulated_time_jump_and_every_loop_miss_its_periods() -> None:
+    """A virtual-time step that stood for a stall of the whole process (an injected
+    companion_stall sets ``stalled_periods``): the clock jumps over it, no loop runs inside
+    it, and each loop counts the periods it missed there as overruns."""
+    clock = VirtualClock()
+    sched = VirtualScheduler(clock)
+    seen: dict[str, list[float]] = {"physics": [], "status": []}
+    stop = asyncio.Event()
+    physics: list[FixedRateLoop] = []
+
+    def physics_step(t: float) -> None:
+        seen["physics"].append(t)
+        if len(seen["physics"]) == 10:  # at t = 9 ms: a 300 ms stall
+            physics[0].stalled_periods = 300
+        if t >= 0.5:
+            stop.set()
+
+    physics.append(sched.add_loop("physics", 1000.0, physics_step))
+    status = sched.add_loop("status", 20.0, lambda t: seen["status"].append(t))
+    asyncio.run(sched.run(stop))
+    p = seen["physics"]
+    assert p[9] == pytest.approx(0.009) and p[10] == pytest.approx(0.310)  # the jump
+    assert all(b - a == pytest.approx(0.001) for a, b in itertools.pairwise(p[10:]))
+    assert not [t for t in seen["status"] if 0.009 < t < 0.310]  # nothing ran inside it
+    assert seen["status"][:2] == [0.0, pytest.approx(0.35)]  # 0.05-0.30 skipped
+    assert physics[0].stats.overruns == 300
+    assert status.stats.overruns == 6  # 0.05, 0.10, ..., 0.30

@@ -290,6 +290,7 @@ class App:
                 self.runner.phase_started_s,
                 self.clock.now,
                 self.after_physics_tick,
+                self.clock if isinstance(self.clock, VirtualClock) else None,
             )
             lockstep.sim_loop = scheduler.add_loop("physics", profile.sim.physics_rate_hz, lockstep.tick)
             self._lockstep = lockstep

@@ -8,7 +8,11 @@ desk computer stalls (this machine's hypervisor takes the CPU away for up to ten
 simulation time runs slightly behind the wall clock instead of the world running open loop
 on a stale torque command.
 
-Fault injection ticks here too, on the app's clock, as the phase start times are.
+Fault injection ticks here too, on the app's clock, as the phase start times are. An
+injected ``companion_stall`` is a stall of the whole companion: the tick steps the world on
+its own until the stall ends, without returning to the event loop, so no control loop,
+mission step, log drain or status line runs, and the clock jumps over it at once. The
+control loops then see the periods they missed, as a real stall shows them.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ class SimLockstep:
         phase_started_s: Mapping[str, float],
         now: Callable[[], float],
         after_tick: list[Callable[[float], None]] | None = None,
+        app_clock: VirtualClock | None = None,
     ) -> None:
         self.world = world
         self.physics_step = physics_step
@@ -60,20 +65,25 @@ class SimLockstep:
         self.phase_started_s = phase_started_s
         self.now = now
         self.after_tick = after_tick if after_tick is not None else []  # observers, e.g. the fault matrix
+        self.app_clock = app_clock  # the app's simulated time (virtual runs), moved through a stall
         self.sim_loop: FixedRateLoop | None = None  # the loop running this tick, for its lateness
         self.k = 0
         self.arm_skipped = 0  # arm periods skipped by an injected overrun
+        self._skipped = [0, 0]  # arm, platform periods an injected stall took, not yet charged
         self._truth_counter = 0
 
     def tick(self, t: float) -> None:
         if self.injector is not None:
             self.injector.tick(self.now(), self.phase_started_s)
+            if self.injector.stall_end_s() > self.world.t_s:
+                t += self._stall(self.injector) * self.dt_s  # the loops wake after it
         self._physics()
         if self.clock is not None:
             t = self.world.t_s
             self.clock.advance(t)
         late = self.sim_loop.stats.last_lateness_us if self.sim_loop is not None else 0.0
-        for every, loop in ((self.arm_every, self.arm_loop), (self.platform_every, self.platform_loop)):
+        for i, (every, loop) in enumerate(((self.arm_every, self.arm_loop),
+                                           (self.platform_every, self.platform_loop))):
             if self.k % every == 0:
                 missed = 0
                 if loop is self.arm_loop and self.injector is not None:
@@ -83,12 +93,39 @@ class SimLockstep:
                     if self.arm_skipped < factor:
                         continue
                     missed, self.arm_skipped = factor - 1, 0
+                missed += self._skipped[i]  # the periods of this loop that fell in a stall
+                self._skipped[i] = 0
                 t0 = time.monotonic()
                 loop.step(t)
                 loop.stats.record(late, (time.monotonic() - t0) * 1e6, missed)
         self.k += 1
         for observe in self.after_tick:
             observe(t)
+
+    def _stall(self, injector: FaultInjector) -> int:
+        """The world alone until the injected stall ends: physics steps (the autopilot, the
+        servos, the sensors, the other faults) and nothing of the companion; returns how
+        many. The app's clock moves with the world (what the injector logs is stamped with
+        the world's time), but no task waiting on it runs before the stall is over."""
+        steps = 0
+        t0 = self.app_clock.t if self.app_clock is not None else 0.0
+        while injector.stall_end_s() > self.world.t_s:
+            self._physics()
+            steps += 1
+            if self.clock is not None:
+                self.clock.advance(self.world.t_s)
+            elif self.app_clock is not None:
+                self.app_clock.advance(t0 + steps * self.dt_s)
+            for i, every in enumerate((self.arm_every, self.platform_every)):
+                if self.k % every == 0:
+                    self._skipped[i] += 1
+            self.k += 1
+            for observe in self.after_tick:
+                observe(self.world.t_s)
+            injector.tick(self.world.t_s, self.phase_started_s)
+        if self.sim_loop is not None:  # the scheduler's time jumps over the stall too
+            self.sim_loop.stalled_periods = steps
+        return steps
 
     def _physics(self) -> None:
         self.physics_step(self.dt_s)

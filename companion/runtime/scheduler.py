@@ -178,6 +178,9 @@ class FixedRateLoop:
         self._start_s = 0.0
         self._k = 0
         self.error: BaseException | None = None
+        # set by a step that stood for a stall of the whole process (an injected
+        # companion_stall, simulation only): the periods of this loop it took beyond its own
+        self.stalled_periods = 0
 
     def _run_tick(self, missed: int) -> None:
         self._k += 1 + missed
@@ -355,6 +358,23 @@ class VirtualScheduler(_Loops):
                     await asyncio.sleep(ahead)
             t0 = time.monotonic()
             loop.step(deadline)
-            loop.stats.record(0.0, (time.monotonic() - t0) * 1e6, 0)
+            loop.stats.record(0.0, (time.monotonic() - t0) * 1e6, loop.stalled_periods)
+            if loop.stalled_periods:
+                self._skip_stall(i, ticks, start_t)
             if i == 0:
                 await asyncio.sleep(0)  # let the tasks woken by the clock run
+
+    def _skip_stall(self, i: int, ticks: list[int], start_t: float) -> None:
+        """Loop ``i``'s step stood for a stall: simulated time jumps over it, and every loop's
+        periods inside it are skipped and counted as missed (as a real stall misses them)."""
+        stalled = self.loops[i]
+        ticks[i] += stalled.stalled_periods
+        stalled.stalled_periods = 0
+        resume = start_t + ticks[i] * stalled.period_s
+        for j, loop in enumerate(self.loops):
+            if j != i:
+                skipped = max(0, math.ceil((resume - start_t) / loop.period_s - 1e-9) - ticks[j])
+                ticks[j] += skipped
+                loop.stats.overruns += skipped
+
+

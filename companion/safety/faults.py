@@ -28,6 +28,9 @@ them, in-process or through the wire emulators):
 ``servo_over_temperature``  servo ``joint`` reports ``temperature_c``
 ``controller_nan``          the arm controller's output is NaN (``duration_s`` 0: one tick)
 ``arm_overrun``             every arm tick takes ``period_factor`` periods
+``companion_stall``         (in-process only) the whole companion stops for ``duration_s``: no
+                            loop, mission step or log drain runs while the world, the
+                            autopilot and the servos go on (a stalled Raspberry Pi)
 ``battery_low``             the autopilot reports ``voltage_v``
 ``geofence``                a gust ``force_n`` (world frame) pushes the vehicle
 ``telemetry_forged``        (in-process only) a forger in the autopilot's name sends, just before
@@ -195,6 +198,14 @@ class ArmOverrunFault(_Fault):
     duration_s: float = _f(0.1, unit="s", gt=0.0, le=3600.0)
 
 
+class CompanionStallFault(_Fault):
+    on_wire: ClassVar[bool] = False
+    not_on_wire_because: ClassVar[str] = (
+        "with --wire the drivers read their sockets inside the physics step, which a stall does not stop")
+    kind: Literal["companion_stall"]
+    duration_s: float = _f(3.0, unit="s", gt=0.0, le=60.0, doc="how long nothing of the companion runs")
+
+
 class BatteryLowFault(_Lasting):
     kind: Literal["battery_low"]
     voltage_v: float = _f(13.0, unit="V", ge=0.0, le=100.0)
@@ -209,7 +220,8 @@ class GeofenceFault(_Fault):
 FAULT_MODELS: tuple[type[_Fault], ...] = (
     LinkLossFault, TelemetryLossFault, PilotTakeoverFault, ContactForceFault, PenetrationFault,
     ForceStaleFault, ForceNanFault, ForceJumpFault, ServoSilentFault, ServoErrorFault,
-    ServoOverTemperatureFault, ControllerNanFault, ArmOverrunFault, BatteryLowFault, GeofenceFault,
+    ServoOverTemperatureFault, ControllerNanFault, ArmOverrunFault, CompanionStallFault, BatteryLowFault,
+    GeofenceFault,
     ServoForgedFault, CanFloodFault, ForceForgedFault, TelemetryForgedFault,
 )
 FAULT_KINDS: tuple[str, ...] = tuple(
@@ -229,6 +241,7 @@ InjectedFault = Annotated[
     | ServoOverTemperatureFault
     | ControllerNanFault
     | ArmOverrunFault
+    | CompanionStallFault
     | BatteryLowFault
     | GeofenceFault
     | ServoForgedFault

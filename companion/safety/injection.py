@@ -14,9 +14,9 @@ Where it lands:
   wall, a gust, a load on the force sensor); ``servo_forged``, ``can_flood`` and ``force_forged``
   put a :class:`~companion.sim.can_devices.RogueCanParticipant` on the emulators' CAN channel.
 
-``controller_nan`` and ``arm_overrun`` act on the app itself: the app asks
-:meth:`FaultInjector.controller_nan` and :meth:`FaultInjector.arm_period_factor` each arm
-tick.
+``controller_nan``, ``arm_overrun`` and ``companion_stall`` act on the app itself: the app
+asks :meth:`FaultInjector.controller_nan` and :meth:`FaultInjector.arm_period_factor` each
+arm tick, and the lockstep asks :meth:`FaultInjector.stall_end_s` each physics tick.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from companion.safety.faults import (
     ArmOverrunFault,
     BatteryLowFault,
     CanFloodFault,
+    CompanionStallFault,
     ContactForceFault,
     ControllerNanFault,
     ForceForgedFault,
@@ -128,6 +129,11 @@ class FaultInjector:
         a = self._first(ArmOverrunFault)
         return 1 if a is None else int(getattr(a.fault.spec, "period_factor", 1))
 
+    def stall_end_s(self) -> float:
+        """When an injected companion stall ends [s] (-inf: none is active)."""
+        a = self._first(CompanionStallFault)
+        return -math.inf if a is None else a.fault.end_s
+
     # ------------------------------------------------------------------ application
     def _apply(self, spec: _Fault, t: float) -> tuple[Callable[[], None] | None,
                                                       Callable[[float], None] | None]:
@@ -216,7 +222,7 @@ class FaultInjector:
             force, torque = w.ext_force_world_n, w.ext_torque_body_nm
             w.set_external_wrench(tuple(force[i] + spec.force_n[i] for i in range(3)), torque)
             return lambda: w.set_external_wrench(force, torque), None
-        return None, None  # controller_nan, arm_overrun: the app asks each tick
+        return None, None  # controller_nan, arm_overrun, companion_stall: the app asks each tick
 
     @staticmethod
     def _forge_servo(servos: Any, spec: ServoForgedFault

@@ -88,6 +88,9 @@ MATRIX: dict[str, tuple[dict[str, Any], Fault]] = {
     "servo_over_temperature": ({"duration_s": 1.0}, Fault.SERVO),
     "controller_nan": ({}, Fault.CONTROLLER),
     "arm_overrun": ({"period_factor": 20, "duration_s": 0.02}, Fault.LOOP_OVERRUN),  # one 20 ms stall
+    # the whole companion stopped 3 s: the autopilot's own offboard-loss failsafe has taken
+    # the vehicle when it wakes (never countermanded), then the missed periods are seen
+    "companion_stall": ({"duration_s": 3.0}, Fault.PILOT_TAKEOVER),
     "battery_low": ({}, Fault.BATTERY_LOW),
     # an updraft out of the fence's top: a sideways gust while pressing (the fault's default
     # 30 N along -y) slides the tool into the wall first, and the penetration limit (a safe
@@ -110,6 +113,7 @@ FOLLOW_UP: dict[str, Fault] = {
     # platform to the autopilot (as in the --wire attack)
     "joint_implausible": Fault.SERVO,
     "force_jump": Fault.FORCE_SENSOR,
+    "companion_stall": Fault.LOOP_OVERRUN,
 }
 
 
@@ -154,6 +158,7 @@ def detection_bound_s(kind: str, profile: AppProfile, spec: Any) -> float:
         "arm_overrun": _overrun_detection_periods(
             s.overrun_streak, getattr(spec, "period_factor", 2), spec.duration() / period) * period,
         "battery_low": s.battery_low_s,
+        "companion_stall": spec.duration(),  # nothing of the companion runs before it ends
         "telemetry_implausible": _telemetry_detection_s(profile, spec),
         "joint_implausible": _leaky_count_readings(s.implausible_count, s.implausible_window_s,
                                                    getattr(spec, "per_tick", 1), _reading_period(profile)),
