@@ -420,3 +420,28 @@ def test_read_log_survives_truncation_at_any_byte(tmp_path: Path) -> None:
         np.testing.assert_array_equal(got, np.arange(len(got)))  # a prefix, in order
         counts.append(len(got))
     assert counts == sorted(counts) and counts[-1] >= 50 and set(counts) >= {0, 10, 20, 30, 40, 50}
+
+
+def test_plain_number_records_have_the_bytes_json_gives(tmp_path: Path) -> None:
+    """Records of plain floats and ints take the recorder's formatted path; each message
+    must be the compact ``json.dumps`` text of the record, whichever path wrote it."""
+    path = tmp_path / "flight.mcap"
+    rows = [
+        (0.001, 0.1, -0.0, 3),
+        (0.002, 1e16, 2.5e-300, -7),
+        (0.003, 1 / 3, 12345678901234567890, 0.0),
+        (0.004, float("nan"), 1.0, 2),  # NaN: null
+        (0.005, np.float64(0.7), True, None),  # numpy, bool, None: the general path
+        (0.006, 1e308, 1e308, 10**400),  # a sum that overflows, an int beyond float
+    ]
+    with Recorder(path) as rec:
+        chan = rec.channel("/n", ["a", 'b"%', "c"])
+        for row in rows:
+            chan.append(*row)
+    with open(path, "rb") as f:
+        data = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == "/n"]
+    assert len(data) == len(rows)
+    for raw, row in zip(data, rows, strict=True):
+        plain = [None if isinstance(v, float) and math.isnan(v) else v for v in row]
+        record = dict(zip(["t_s", "a", 'b"%', "c"], plain, strict=True))
+        assert raw == json.dumps(record, separators=(",", ":"), default=float).encode()

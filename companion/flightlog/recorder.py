@@ -135,6 +135,16 @@ def _encode(record: dict[str, object]) -> bytes:
     return text.encode()
 
 
+_NUMBER_TYPES = frozenset((float, int))
+
+
+def _record_format(names: tuple[str, ...]) -> str:
+    """``%``-format of a record of plain numbers with these field names, giving the text
+    :func:`_encode` gives (keys as the encoder writes them, each value by ``%r``)."""
+    keys = (_ENCODER.encode(name).replace("%", "%%") for name in names)
+    return "{" + ",".join(f"{key}:%r" for key in keys) + "}"
+
+
 def _first_record_length(data: bytes) -> int:
     """Bytes of the MCAP Chunk record (opcode 0x06, uint64 length) that ``data`` starts
     with; all of ``data`` if it starts with anything else."""
@@ -385,6 +395,11 @@ class Recorder:
         names = (_TIME_FIELD, *chan.fields)
         nvalues = len(chan.fields)
         is_events = chan.topic == EVENTS_TOPIC
+        # Records of plain finite numbers (nearly all of them) are formatted straight into
+        # the JSON text json.dumps gives: %r of a float or int is the repr json writes.
+        fmt = None if is_events else _record_format(names)
+        number_types = _NUMBER_TYPES
+        isfinite = math.isfinite
         add = self._writer.add_message
         seq = chan._seq
         while pending:
@@ -394,17 +409,28 @@ class Recorder:
                 self._records_dropped += 1
                 self._warn(f"{chan.topic}: record with {len(values)} values, expected {nvalues}; dropped")
                 continue
-            record = dict(zip(names, (t_s, *values), strict=True))
-            if is_events and len(item) > 2:
-                for key, value in item[2].items():
-                    record.setdefault(key, value)
+            row = (t_s, *values)
+            data = None
+            # a NaN or an infinity anywhere makes the sum non-finite (then: the general path)
+            if fmt is not None and number_types.issuperset(map(type, row)):
+                try:
+                    if isfinite(sum(row)):
+                        data = (fmt % row).encode()
+                except OverflowError:  # an int too large for a float: the general path
+                    pass
+            if data is None:
+                record = dict(zip(names, row, strict=True))
+                if is_events and len(item) > 2:
+                    for key, value in item[2].items():
+                        record.setdefault(key, value)
+                data = _encode(record)
             try:
                 ns = _ns(float(t_s), self.epoch_ns)
             except (TypeError, ValueError):
                 self._records_dropped += 1
                 continue
             seq += 1
-            add(cid, log_time=ns, data=_encode(record), publish_time=ns, sequence=seq)
+            add(cid, log_time=ns, data=data, publish_time=ns, sequence=seq)
             self._in_writer += 1
         chan._seq = seq
 
