@@ -202,7 +202,7 @@ class ArmController:
         self._joint_laws = _axis_laws(gains.joint_surface, gains.joint_reaching)
         self._task_laws = _axis_laws(gains.task_surface, gains.task_reaching)
         self._nets = _Networks()
-        self._w_average: np.ndarray | None = None
+        self._w_average: list[list[float]] | None = None  # rows of the running mean
         self._learning = True
         if variant is ArmVariant.RBFNN:
             cfg = residual or ResidualNetworkConfig()
@@ -308,11 +308,16 @@ class ArmController:
         """Track the weights' running mean while learning; on the tick learning stops, the
         network continues from that mean (a disturbance of a few Hz is averaged out)."""
         if learn:
-            w = net.weights
-            if self._w_average is None:
-                self._w_average = w
+            rows = net.weight_rows
+            avg = self._w_average
+            if avg is None:
+                self._w_average = [list(row) for row in rows]
             else:
-                self._w_average += (dt / (self._average_s + dt)) * (w - self._w_average)
+                # avg += c (w - avg), element by element (numpy's arithmetic, on floats)
+                c = dt / (self._average_s + dt)
+                for a, row in zip(avg, rows, strict=True):
+                    for i, w in enumerate(row):
+                        a[i] += c * (w - a[i])
         elif self._learning and self._w_average is not None:
             net.set_weights(self._w_average)
         self._learning = learn

@@ -85,7 +85,12 @@ class RBFNetwork:
         """Weights, one row per neuron (a copy, for logs and plots)."""
         return np.array(self._w)
 
-    def set_weights(self, weights: FloatArray) -> None:
+    @property
+    def weight_rows(self) -> Sequence[Sequence[float]]:
+        """The live weights, one row per neuron (read only; :attr:`weights` is a copy)."""
+        return self._w
+
+    def set_weights(self, weights: FloatArray | Sequence[Sequence[float]]) -> None:
         """Replace the weights (same shape as :attr:`weights`)."""
         rows = np.asarray(weights, dtype=float)
         if rows.shape != (len(self._w), len(self._w[0])):
