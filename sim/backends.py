@@ -49,7 +49,7 @@ __all__ = ["SimAutopilot", "SimForceSensor", "SimJointActuators", "SimLinkStatus
 
 
 def _finite(values: Sequence[float]) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

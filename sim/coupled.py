@@ -201,7 +201,7 @@ class CoupledPlant:
         self._damping_tuple = tuple(float(v) for v in self._damping)
         self.on_ground = False
         self.contact_force_n = 0.0
-        self.tool_force_world_n = np.zeros(3)
+        self._tool_force: tuple[float, ...] = (0.0, 0.0, 0.0)
         self._xa = np.zeros(19)  # the state; _xl: the same as floats (see _x)
         self._xl: list[float] = self._xa.tolist()
         self.set_state(position_m=position_m, attitude_rad=(0.0, 0.0, yaw_rad), q=q0)
@@ -854,14 +854,24 @@ class CoupledPlant:
         pos, vel = self._tool_world_floats()
         return np.array(pos), np.array(vel)
 
+    @property
+    def tool_force_world_n(self) -> np.ndarray:
+        """Force of the wall on the tool [N, world] after the last step (a copy)."""
+        return np.array(self._tool_force, dtype=float)
+
+    @property
+    def tool_force_floats(self) -> tuple[float, ...]:
+        """:attr:`tool_force_world_n` as a tuple of floats, without the array."""
+        return self._tool_force
+
     def _update_contact(self) -> None:
         if self.wall is None:
-            self.tool_force_world_n = np.zeros(3)
+            self._tool_force = (0.0, 0.0, 0.0)
             self.contact_force_n = 0.0
             return
         pos_w, vel_w = self._tool_world_floats()
         force = self.wall.force_on_tool_3d(pos_w, vel_w)
-        self.tool_force_world_n = np.array(force)
+        self._tool_force = (float(force[0]), float(force[1]), float(force[2]))
         self.contact_force_n = max(0.0, -force[0])
 
     def step(

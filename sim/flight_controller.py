@@ -235,6 +235,15 @@ def rotation_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ])
 
 
+def _clip1(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` without numpy, comparison for comparison as numpy clips
+    a float (max, then min, each keeping ``x`` on a tie and a NaN ``x``): the same value and
+    sign of zero."""
+    x = float(x)
+    m = x if (x != x or x >= lo) else float(lo)
+    return m if (m != m or m <= hi) else float(hi)
+
+
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``numpy.cross`` of two 3-vectors (the same products and differences, without its
     general-shape machinery, ~20x the cost of the arithmetic)."""
@@ -546,7 +555,7 @@ class FlightController:
                 self._level_hold_z = None
                 return self._attitude_mode(self._att_sp)
             if self._level_hold_z is not None:
-                climb = float(np.clip(p.pos_wn_rad_s[1] * (self._level_hold_z - float(pos[2])), -1.0, 1.0))
+                climb = _clip1(p.pos_wn_rad_s[1] * (self._level_hold_z - float(pos[2])), -1.0, 1.0)
                 level = _AttitudeTarget(self.t_s, (0.0, 0.0, self._hold_yaw), (0.0, 0.0, 0.0), None, climb)
                 return self._attitude_mode(level)
             if self._guided_target is not None:
@@ -642,8 +651,9 @@ class FlightController:
             kp = kp.copy()
             kp[2] = 0.0
         acc = kp * (p_d - pos) + kd * (v_d - vel)
-        acc[:2] = np.clip(acc[:2], -4.0, 4.0)
-        acc[2] = float(np.clip(acc[2], -0.7 * p.gravity_m_s2, 6.0))
+        acc[0] = _clip1(acc[0], -4.0, 4.0)
+        acc[1] = _clip1(acc[1], -4.0, 4.0)
+        acc[2] = _clip1(acc[2], -0.7 * p.gravity_m_s2, 6.0)
         f = p.mass_kg * (acc + np.array([0.0, 0.0, p.gravity_m_s2]))
         # tilt limit
         horiz = float(np.linalg.norm(f[:2]))
@@ -678,7 +688,7 @@ class FlightController:
         tau = -self._kr * e_r - self._kw * e_w + _cross3(w, self._j * w)
         lim = self.params.max_torque_nm
         return (
-            float(np.clip(tau[0], -lim[0], lim[0])),
-            float(np.clip(tau[1], -lim[1], lim[1])),
-            float(np.clip(tau[2], -lim[2], lim[2])),
+            _clip1(tau[0], -lim[0], lim[0]),
+            _clip1(tau[1], -lim[1], lim[1]),
+            _clip1(tau[2], -lim[2], lim[2]),
         )

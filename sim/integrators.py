@@ -48,9 +48,13 @@ def rk4_step_floats(
     """
     half = 0.5 * dt
     k1 = deriv(t, x)
-    k2 = deriv(t + half, [a + half * b for a, b in zip(x, k1, strict=True)])
-    k3 = deriv(t + half, [a + half * b for a, b in zip(x, k2, strict=True)])
-    k4 = deriv(t + dt, [a + dt * b for a, b in zip(x, k3, strict=True)])
+    n = len(x)
+    if len(k1) != n:
+        raise ValueError(f"derivative of {len(k1)} components for a state of {n}")
+    # the same length from every call of one derivative: zip without strict (hot path)
+    k2 = deriv(t + half, [a + half * b for a, b in zip(x, k1, strict=False)])
+    k3 = deriv(t + half, [a + half * b for a, b in zip(x, k2, strict=False)])
+    k4 = deriv(t + dt, [a + dt * b for a, b in zip(x, k3, strict=False)])
     sixth = dt / 6.0
     return [
         a + sixth * (b1 + 2.0 * (b2 + b3) + b4)

@@ -375,7 +375,7 @@ class SimWorld:
             raise ValueError(f"expected {self.joint_count} torques, got {len(torques)}")
         with self._lock:
             if self.servos_enabled:
-                self._joint_cmd = tuple(float(t) for t in torques)
+                self._joint_cmd = tuple(map(float, torques))
                 self._joint_cmd_t = self.t_s
 
     def release_joint_port(self) -> None:
@@ -555,10 +555,10 @@ class SimWorld:
 
     def contact_wrench(self) -> tuple[float, ...]:
         """True wrench at the sensor (sensor frame, N and N m): contact reaction + load."""
-        f = self.plant.tool_force_world_n  # force of the wall on the tool (world)
+        f = self.plant.tool_force_floats  # force of the wall on the tool (world)
         load = self.sensor_load
         return (
-            -float(f[0]) + load[0], -float(f[1]) + load[1], -float(f[2]) + load[2],
+            -f[0] + load[0], -f[1] + load[1], -f[2] + load[2],
             load[3], load[4], load[5],
         )
 

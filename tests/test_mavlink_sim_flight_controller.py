@@ -16,6 +16,7 @@ from companion.sim.flight_controller import (
     FlightController,
     FlightControllerParams,
     PlatformPlantPort,
+    _clip1,
 )
 from companion.sim.quadrotor import QuadrotorParams, QuadrotorPlant
 from companion.sim.vehicle_emulator import VehicleEmulator
@@ -236,3 +237,19 @@ def test_emulator_rejects_non_unit_quaternion_as_ardupilot() -> None:
     q_ok = [math.sqrt(1 - 0.0004**2), 0.0004, 0.0, 0.0]
     emu.receive_datagram(p.set_attitude_target_encode(0, 1, 1, 7, q_ok, 0, 0, 0, 0.5).pack(p), src)
     assert emu.fc._att_sp is not None and emu.fc._att_sp.thrust_n == pytest.approx(W)
+
+
+def test_scalar_clip_is_numpys_to_the_bit() -> None:
+    """The flight controller's scalar clip gives np.clip's value and sign of zero, NaN kept."""
+    rng = np.random.default_rng(3)
+    values = [math.nan, 0.0, -0.0, 1.0, -1.0, 4.0, -4.0, math.inf, -math.inf, 1e-300, -1e-300,
+              *rng.uniform(-10.0, 10.0, 100).tolist()]
+    bounds = [(-4.0, 4.0), (-0.0, 0.0), (0.0, 0.0), (-0.0, -0.0), (0.0, -0.0), (-6.867, 6.0),
+              (-0.0, 1.0), (0.0, 1.0), (-1.0, -0.0), (-1.0, 0.0)]
+    for lo, hi in bounds:
+        for x in values:
+            for v in (x, np.float64(x)):
+                want, got = float(np.clip(v, lo, hi)), _clip1(v, lo, hi)
+                assert (math.isnan(want) and math.isnan(got)) or (
+                    want == got and math.copysign(1.0, want) == math.copysign(1.0, got)
+                ), (v, lo, hi, want, got)
