@@ -52,6 +52,7 @@ Records still unwritten when :meth:`Recorder.close` gives up are counted as drop
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import logging
@@ -138,6 +139,7 @@ def _encode(record: dict[str, object]) -> bytes:
 _NUMBER_TYPES = frozenset((float, int))
 
 
+@functools.lru_cache(maxsize=64)  # per channel, asked again on every drain
 def _record_format(names: tuple[str, ...]) -> str:
     """``%``-format of a record of plain numbers with these field names, giving the text
     :func:`_encode` gives (keys as the encoder writes them, each value by ``%r``)."""
