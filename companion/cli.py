@@ -365,12 +365,15 @@ companion: onboard software of a force-controlled aerial manipulator. Try:
 def _load_flight(args: argparse.Namespace, profile_path: Path | None) -> tuple[object, object] | int:
     from companion.mission.phases import load_mission
     from companion.profiles.app_profile import load_app_profile
-    from companion.runtime.profile_checks import check_app_profile
     from companion.safety.faults import check_schedule, validate_fault_args
 
     try:
         faults = validate_fault_args(list(getattr(args, "faults", []) or []))
         profile = load_app_profile(profile_path, list(getattr(args, "overrides", []) or []), faults)
+        # imported once the file is read (it brings numpy and the control laws): a file that
+        # is refused is refused at half the start-up time (~0.7 s here, ~3 s on a Pi 4)
+        from companion.runtime.profile_checks import check_app_profile
+
         check_app_profile(profile, str(profile_path or "config/app/sim.yaml"))
         mission = load_mission(getattr(args, "mission", None) or profile.app.mission, profile,
                                str(profile_path or "config/app/sim.yaml"))
@@ -385,12 +388,12 @@ def run_flight(args: argparse.Namespace, profile_path: Path | None, sim: bool) -
     import json
 
     from companion.profiles.app_profile import AppProfile
-    from companion.runtime.app import AppOptions, run_app
-    from companion.runtime.sd_notify import Notifier
 
     loaded = _load_flight(args, profile_path)
     if isinstance(loaded, int):
         return loaded
+    from companion.runtime.app import AppOptions, run_app
+    from companion.runtime.sd_notify import Notifier
     profile, mission = loaded
     assert isinstance(profile, AppProfile)
     speed = getattr(args, "speed", None)
