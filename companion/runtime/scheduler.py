@@ -376,5 +376,3 @@ class VirtualScheduler(_Loops):
                 skipped = max(0, math.ceil((resume - start_t) / loop.period_s - 1e-9) - ticks[j])
                 ticks[j] += skipped
                 loop.stats.overruns += skipped
-
-
