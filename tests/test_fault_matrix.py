@@ -67,7 +67,7 @@ Matrix = tuple[int, str, list[dict[str, Any]], Path]
 
 
 @pytest.mark.slow
-# the whole matrix flies in this test's setup (the module fixture): 18 flights took 11 min
+# the whole matrix flies in this test's setup (the module fixture): 18 flights took 11 min (19 now)
 # with --jobs 2 on this two-core machine shared with other test runs, above the default 300 s
 @pytest.mark.timeout(1800)
 def test_the_matrix_command_prints_the_table_and_exits_0(matrix: Matrix) -> None:
