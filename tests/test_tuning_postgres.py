@@ -168,6 +168,10 @@ def _trials(url: str, study: str) -> list[Any]:
 def test_two_workers_share_one_postgres_study(tmp_path, pg_url):
     a = _worker(tmp_path, pg_url, "shared", 4, "a")
     b = _worker(tmp_path, pg_url, "shared", 4, "b")
+    # worker a is held (SIGSTOP) from its first trial on until b has finished one, so that
+    # trials from both are in the study however the machine schedules their start: left
+    # alone, a finished all four trials before b had started once (CI, 2026-12-17)
+    _hold_until_the_other_finished_a_trial(a, b, pg_url, "shared")
     outs = [p.communicate(timeout=600) for p in (a, b)]
     assert a.returncode == 0, outs[0][1][-2000:]
     assert b.returncode == 0, outs[1][1][-2000:]
@@ -178,6 +182,23 @@ def test_two_workers_share_one_postgres_study(tmp_path, pg_url):
     assert [t.number for t in trials] == list(range(len(trials)))  # none lost
     workers = {t.user_attrs["worker"].split(":")[1] for t in trials}
     assert workers == {str(a.pid), str(b.pid)}  # trials from both
+
+
+def _hold_until_the_other_finished_a_trial(held: subprocess.Popen[str], other: subprocess.Popen[str],
+                                           url: str, study: str) -> None:
+    deadline = time.monotonic() + 300
+    mine = f":{held.pid}"
+    while not any(t.user_attrs.get("worker", "").endswith(mine) for t in _trials_or_none(url, study)):
+        assert time.monotonic() < deadline and held.poll() is None, "the first worker never started a trial"
+        time.sleep(0.05)
+    held.send_signal(signal.SIGSTOP)
+    try:
+        while not any(t.user_attrs.get("worker", "").endswith(f":{other.pid}")
+                      and t.state.name in ("COMPLETE", "PRUNED") for t in _trials_or_none(url, study)):
+            assert time.monotonic() < deadline and other.poll() is None, "the second worker finished no trial"
+            time.sleep(0.2)
+    finally:
+        held.send_signal(signal.SIGCONT)
 
 
 def _trials_or_none(url: str, study: str) -> list[Any]:
