@@ -69,6 +69,7 @@ class SimLockstep:
         self.sim_loop: FixedRateLoop | None = None  # the loop running this tick, for its lateness
         self.k = 0
         self.arm_skipped = 0  # arm periods skipped by an injected overrun
+        self._loops = ((arm_every, arm_loop), (platform_every, platform_loop))
         self._skipped = [0, 0]  # arm, platform periods an injected stall took, not yet charged
         self._truth_counter = 0
 
@@ -82,8 +83,7 @@ class SimLockstep:
             t = self.world.t_s
             self.clock.advance(t)
         late = self.sim_loop.stats.last_lateness_us if self.sim_loop is not None else 0.0
-        for i, (every, loop) in enumerate(((self.arm_every, self.arm_loop),
-                                           (self.platform_every, self.platform_loop))):
+        for i, (every, loop) in enumerate(self._loops):
             if self.k % every == 0:
                 missed = 0
                 if loop is self.arm_loop and self.injector is not None:
